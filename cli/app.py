@@ -1,0 +1,41 @@
+"""The `hopper` command: thin Typer commands over importable functions.
+
+Each command lives in its own module, `hopper.cli.<name>`, which exposes
+`register(app)`; the work itself is done by plain functions in `hopper.*`.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+import typer
+
+from hopper.cli.common import UserError, fail
+
+app = typer.Typer(
+    name="hopper",
+    help="Soft particles clogging two-dimensional hoppers: simulate, archive, analyse.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+COMMAND_MODULES = ("sim", "info", "fit", "figures", "show", "bench")
+
+for _name in COMMAND_MODULES:
+    importlib.import_module(f"hopper.cli.{_name}").register(app)
+
+
+def main() -> None:
+    """Console entry point: known errors become one line and a non-zero exit."""
+    from hopper.archive import ArchiveError
+    from hopper.config import ConfigError
+
+    try:
+        app()
+    except (UserError, ConfigError, ArchiveError) as exc:
+        raise SystemExit(fail(str(exc)).exit_code)
+
+
+if __name__ == "__main__":
+    main()

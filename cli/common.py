@@ -1,0 +1,25 @@
+"""Shared CLI plumbing: one-line errors, consoles."""
+
+from __future__ import annotations
+
+import sys
+
+import typer
+from rich.console import Console
+
+console = Console()
+err_console = Console(stderr=True)
+
+
+class UserError(Exception):
+    """Bad input from the user: printed as one line, exit code 2, no traceback."""
+
+
+def fail(message: str, code: int = 2) -> "typer.Exit":
+    """Print `error: message` on stderr and return an Exit to raise."""
+    err_console.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+    return typer.Exit(code)
+
+
+def command_line() -> str:
+    return " ".join(["hopper", *sys.argv[1:]])

@@ -1,0 +1,249 @@
+"""Frozen configuration of a simulation: scene, physics, numerics, protocol; presets.
+
+Units throughout (DESIGN.md §1): F0 = b = c = rho = 1, mean radius <R> = 1, so the
+mean diameter d = 2 and time is measured in b<R>/F0.  An isolated particle falls at
+speed g.
+
+Every field is validated by :func:`validate`, which raises :class:`ConfigError`
+with one line that names the field, so the CLI can print it and exit non-zero.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass, field, fields, replace
+from typing import Any
+
+MEAN_DIAMETER = 2.0  # d = 2 <R>, <R> = 1
+
+
+class ConfigError(ValueError):
+    """A configuration value is out of range or unknown (one-line message)."""
+
+
+@dataclass(frozen=True)
+class Scene:
+    """Geometry and particle population of one hopper (DESIGN.md §2)."""
+
+    n_particles: int = 800
+    w_over_d: float = 1.6
+    """Exit width w in mean diameters d = 2<R>."""
+    wall_angle_deg: float = 34.0
+    """Angle of the slanted walls from the horizontal (paper: 34 degrees)."""
+    half_width: float | None = 30.0
+    """X: vertical side walls at x = +-X above the wedge.  None: slanted walls rise
+    forever (the 2017 reference code).  30 follows the 2017 code's plotting window
+    (x in [-30, 30]); the paper does not state it.  With 800 particles the settled
+    pile stands about 60 <R> high."""
+    polydispersity: float = 0.1
+    """Standard deviation of R / <R>; radii Gaussian, clipped at +-clip_sigma."""
+    clip_sigma: float = 3.0
+    outlet_walls: bool = False
+    """Vertical walls x = +-w/2 below the exit (an exit channel), as in the 2017 code."""
+
+    @property
+    def exit_half_width(self) -> float:
+        """w/2 in units of <R> (d = 2)."""
+        return 0.5 * self.w_over_d * MEAN_DIAMETER
+
+
+@dataclass(frozen=True)
+class Physics:
+    """Force law constants (DESIGN.md §1)."""
+
+    g: float = 1e-2
+    """Gravity g/F0 (gravity force rho g R_i^2)."""
+    F0: float = 1.0
+    b: float = 1.0
+    c: float = 1.0
+    rho: float = 1.0
+    wall_law: str = "linear"
+    """'linear': F0 (1 - d/R_i) (the wall is a particle of radius 0, the paper);
+    'inverse': F0 (1/d - 1/R_i) with d >= 0.01 (the 2017 reference code)."""
+    coupling_range: float = 1.0
+    """Viscous coupling between pairs closer than coupling_range (R_i + R_j); the
+    paper couples overlapping pairs (1.0), the 2017 code within 1.1."""
+
+
+@dataclass(frozen=True)
+class Numerics:
+    """How the equations are integrated (DESIGN.md §6)."""
+
+    dt: float = 0.1
+    integrator: str = "rk4"
+    """'euler' (1 stage), 'heun' (RK2, 2 stages), 'rk4' (the paper's)."""
+    solver: str = "exact"
+    """'exact': (C + bL) v = F by conjugate gradients to `tol` (the paper's model);
+    'lagged': one Jacobi sweep with neighbours' velocities from the previous stage
+    (the 2017 reference code)."""
+    tol: float = 1e-8
+    """Relative residual |F - A v| <= tol |F| per trial for the exact solver."""
+    max_cg_iter: int = 200
+    precision: str = "float64"
+    skin: float = 0.5
+    """Verlet skin of the neighbour list, in <R>."""
+
+
+@dataclass(frozen=True)
+class Protocol:
+    """Fill, settle, open, and end criteria (DESIGN.md §2)."""
+
+    floor_y: float = 0.5
+    """Temporary floor holding the pile while it settles."""
+    settle_speed: float = 0.01
+    """Open the exit once max |v_y| / g < settle_speed."""
+    clog_speed: float = 1e-10
+    """Clogged once max speed / g over particles above the exit < clog_speed."""
+    clog_component: str = "speed"
+    """'speed': |v| (paper); 'vy': |v_y| only (2017 code)."""
+    removal_y: float = -10.0
+    """Particles below this height leave the computation (five diameters down)."""
+    max_time: float | None = None
+    """Budget of simulated time after opening; None: 1e4 / g.  Past it: timeout."""
+    max_settle_time: float | None = None
+    """Budget for settling; None: 1e4 / g.  Past it: timeout."""
+
+    def resolved_max_time(self, g: float) -> float:
+        return self.max_time if self.max_time is not None else 1e4 / g
+
+    def resolved_max_settle_time(self, g: float) -> float:
+        return self.max_settle_time if self.max_settle_time is not None else 1e4 / g
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Everything that determines a trial, apart from its seed."""
+
+    scene: Scene = field(default_factory=Scene)
+    physics: Physics = field(default_factory=Physics)
+    numerics: Numerics = field(default_factory=Numerics)
+    protocol: Protocol = field(default_factory=Protocol)
+    preset: str = "paper"
+
+    # -- (de)serialisation ------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), sort_keys=True)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "SimConfig":
+        def build(klass, sub):
+            names = {f.name for f in fields(klass)}
+            unknown = set(sub) - names
+            if unknown:
+                raise ConfigError(f"unknown {klass.__name__} field(s): {', '.join(sorted(unknown))}")
+            return klass(**sub)
+
+        return cls(
+            scene=build(Scene, d.get("scene", {})),
+            physics=build(Physics, d.get("physics", {})),
+            numerics=build(Numerics, d.get("numerics", {})),
+            protocol=build(Protocol, d.get("protocol", {})),
+            preset=d.get("preset", "paper"),
+        )
+
+    @classmethod
+    def from_json(cls, s: str) -> "SimConfig":
+        return cls.from_dict(json.loads(s))
+
+    def with_condition(self, w_over_d: float | None = None, g: float | None = None) -> "SimConfig":
+        scene = self.scene if w_over_d is None else replace(self.scene, w_over_d=w_over_d)
+        physics = self.physics if g is None else replace(self.physics, g=g)
+        return replace(self, scene=scene, physics=physics)
+
+
+INTEGRATORS = ("euler", "heun", "rk4")
+SOLVERS = ("exact", "lagged")
+PRECISIONS = ("float64", "float32")
+WALL_LAWS = ("linear", "inverse")
+CLOG_COMPONENTS = ("speed", "vy")
+
+
+def preset(name: str) -> SimConfig:
+    """Named model variants on the same code path.
+
+    - ``paper``: the model as the paper's Simulation Methods state it.
+    - ``weeks2017``: the group's 2017 reference code (DESIGN.md §7): lagged Jacobi
+      velocities, coupling within 1.1 (R_i + R_j), inverse wall law, |v_y| clog
+      test, slanted walls without side walls, an exit channel below the exit.
+    """
+    if name == "paper":
+        return SimConfig(preset="paper")
+    if name == "weeks2017":
+        return SimConfig(
+            scene=Scene(half_width=None, outlet_walls=True),
+            physics=Physics(wall_law="inverse", coupling_range=1.1),
+            numerics=Numerics(solver="lagged"),
+            protocol=Protocol(clog_component="vy"),
+            preset="weeks2017",
+        )
+    raise ConfigError(f"unknown preset {name!r}; choose one of: paper, weeks2017")
+
+
+PRESETS = ("paper", "weeks2017")
+
+
+def _finite_positive(name: str, value: float) -> None:
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+        raise ConfigError(f"{name} must be a positive number, got {value!r}")
+
+
+def validate(cfg: SimConfig) -> SimConfig:
+    """Check every field; return cfg unchanged or raise ConfigError (one line)."""
+    s, p, n, pr = cfg.scene, cfg.physics, cfg.numerics, cfg.protocol
+    if not isinstance(s.n_particles, int) or isinstance(s.n_particles, bool) or s.n_particles < 1:
+        raise ConfigError(f"particles must be a positive integer, got {s.n_particles!r}")
+    if s.n_particles > 10_000_000:
+        raise ConfigError(f"particles must be at most 10,000,000, got {s.n_particles}")
+    _finite_positive("w/d", s.w_over_d)
+    if not (0.0 < s.wall_angle_deg < 90.0):
+        raise ConfigError(f"wall angle must lie strictly between 0 and 90 degrees, got {s.wall_angle_deg!r}")
+    if s.half_width is not None:
+        _finite_positive("half width X", s.half_width)
+        if s.half_width <= s.exit_half_width + 1.0:
+            raise ConfigError(
+                f"half width X = {s.half_width} must exceed the exit half-width w/2 = {s.exit_half_width} by more than 1"
+            )
+    if not (0.0 <= s.polydispersity < 0.3):
+        raise ConfigError(f"polydispersity must lie in [0, 0.3), got {s.polydispersity!r}")
+    if not (0.0 < s.clip_sigma <= 5.0):
+        raise ConfigError(f"clip_sigma must lie in (0, 5], got {s.clip_sigma!r}")
+    if s.polydispersity * s.clip_sigma >= 0.9:
+        raise ConfigError("polydispersity * clip_sigma must stay below 0.9 (radii must be positive)")
+    for name in ("g", "F0", "b", "c", "rho"):
+        _finite_positive(name, getattr(p, name))
+    if p.wall_law not in WALL_LAWS:
+        raise ConfigError(f"unknown wall law {p.wall_law!r}; choose one of: {', '.join(WALL_LAWS)}")
+    if not (1.0 <= p.coupling_range <= 1.5):
+        raise ConfigError(f"coupling_range must lie in [1, 1.5], got {p.coupling_range!r}")
+    _finite_positive("dt", n.dt)
+    if n.integrator not in INTEGRATORS:
+        raise ConfigError(f"unknown integrator {n.integrator!r}; choose one of: {', '.join(INTEGRATORS)}")
+    if n.solver not in SOLVERS:
+        raise ConfigError(f"unknown solver {n.solver!r}; choose one of: {', '.join(SOLVERS)}")
+    if n.precision not in PRECISIONS:
+        raise ConfigError(f"unknown precision {n.precision!r}; choose one of: {', '.join(PRECISIONS)}")
+    if not (0.0 < n.tol < 1.0):
+        raise ConfigError(f"tol must lie in (0, 1), got {n.tol!r}")
+    if not (isinstance(n.max_cg_iter, int) and n.max_cg_iter >= 1):
+        raise ConfigError(f"max_cg_iter must be a positive integer, got {n.max_cg_iter!r}")
+    _finite_positive("skin", n.skin)
+    if pr.clog_component not in CLOG_COMPONENTS:
+        raise ConfigError(f"unknown clog component {pr.clog_component!r}; choose one of: speed, vy")
+    _finite_positive("settle_speed", pr.settle_speed)
+    _finite_positive("clog_speed", pr.clog_speed)
+    if pr.max_time is not None:
+        _finite_positive("max-time", pr.max_time)
+    if pr.max_settle_time is not None:
+        _finite_positive("max-settle-time", pr.max_settle_time)
+    if not (pr.removal_y < 0):
+        raise ConfigError(f"removal_y must be below the exit (negative), got {pr.removal_y!r}")
+    if not (0.0 < pr.floor_y < 5.0):
+        raise ConfigError(f"floor_y must lie in (0, 5), got {pr.floor_y!r}")
+    if cfg.preset not in PRESETS:
+        raise ConfigError(f"unknown preset {cfg.preset!r}; choose one of: {', '.join(PRESETS)}")
+    return cfg

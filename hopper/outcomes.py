@@ -1,0 +1,67 @@
+"""Per-trial results (DESIGN.md §3)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+CLOGGED = "clogged"
+DRAINED = "drained"
+TIMEOUT = "timeout"
+UNSTABLE = "unstable"
+OUTCOMES = (CLOGGED, DRAINED, TIMEOUT, UNSTABLE)
+"""Physical outcomes are clogged, drained and timeout; unstable is an error and is
+never archived as a trial."""
+OUTCOME_CODES = {name: code for code, name in enumerate(OUTCOMES)}
+
+
+@dataclass
+class TrialResult:
+    """What one trial produced.
+
+    Arrays:
+        exit_times: (n_particles,) float64 [b<R>/F0], time after opening at which
+            particle id k's centre first fell below y = 0; NaN if it never did.
+        final_ids: (n_remaining,) int32, ids of the particles still in the hopper.
+        final_positions: (n_remaining, 2) float64 [<R>], their centres.
+        final_radii: (n_remaining,) float64 [<R>], their radii.
+        arch_ids: (k,) int32, ids of the clogging arch, lowest first from the left;
+            empty unless clogged and an arch was found.
+    """
+
+    seed: int
+    w_over_d: float
+    g: float
+    n_particles: int
+    outcome: str
+    n_remaining: int
+    n_exited: int
+    t_end: float
+    """Simulated time from opening to the end of the trial [b<R>/F0]."""
+    t_settle: float
+    """Simulated time of the settling phase [b<R>/F0]."""
+    steps: int
+    """Integration steps, settling included."""
+    force_evals: int
+    """Velocity evaluations (RK stages) done for this trial."""
+    cg_iters: int
+    """Conjugate-gradient iterations summed over all stages (0 for lagged)."""
+    wall_time: float
+    """Wall-clock seconds of the batch this trial ran in, divided by its trials."""
+    exit_times: np.ndarray
+    final_ids: np.ndarray
+    final_positions: np.ndarray
+    final_radii: np.ndarray
+    arch_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int32))
+    message: str = ""
+    """For unstable trials: what blew up and what to try."""
+
+    @property
+    def n_out(self) -> int:
+        """n = N0 - N, particles that flowed out."""
+        return self.n_particles - self.n_remaining
+
+    @property
+    def arch_size(self) -> int:
+        return int(len(self.arch_ids))
