@@ -1,0 +1,467 @@
+"""The batch engine: the state of many trials and the step loop (DESIGN.md §9).
+
+State layout: a batch of T trials with N particles each is one set of arrays over
+P = T N particle slots; trial k owns slots [k N, (k + 1) N).  A single trial is a
+batch of one.  Per-trial bookkeeping (status, clocks, reductions) lives in arrays
+of length T on the device, and the per-trial state machine runs in a kernel, so a
+trial's trajectory never depends on the host loop, the chunk length or the other
+trials of its batch.
+
+The host loop runs chunks of K steps between neighbour-list rebuilds.  A chunk in
+which some particle moved more than skin/2 from where its list was built is
+rolled back and rerun shorter, so the lists are always valid.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+import warp as wp
+
+from hopper.config import ConfigError, SimConfig, validate
+from hopper.kernels.forces import WALL_INVERSE, WALL_LINEAR, force_functions
+from hopper.kernels.integrate import (
+    CLOG_SPEED,
+    CLOG_VY,
+    FLOWING,
+    SETTLING,
+    STATUS_NAMES,
+    TABLEAUX,
+    UNSTABLE,
+    integrate_kernels,
+)
+from hopper.kernels.neighbors import neighbor_kernels
+from hopper.kernels.solve import REDUCE_TILE, solve_kernels
+from hopper.outcomes import TrialResult
+from hopper.scene import initial_state
+
+wp.config.quiet = True
+
+MAX_CHUNK_STEPS = 400
+"""Most steps between two neighbour-list rebuilds."""
+
+
+@dataclass(frozen=True)
+class TrialSpec:
+    """One trial of a batch: its condition and seed."""
+
+    w_over_d: float
+    g: float
+    seed: int
+
+
+def resolve_device(name: str) -> wp.context.Device:
+    """The Warp device for 'cpu', 'cuda' or 'cuda:k', or a one-line ConfigError."""
+    wp.init()
+    try:
+        device = wp.get_device(name)
+    except Exception:
+        available = ", ".join(d.alias for d in wp.get_devices())
+        raise ConfigError(f"unknown or unavailable device {name!r}; available: {available}") from None
+    return device
+
+
+class BatchState:
+    """Arrays of one batch.  Per-particle arrays have shape (P,), per-trial (T,).
+
+    Units: positions [<R>], velocities [<R> / (b<R>/F0)], times [b<R>/F0].
+    """
+
+    def __init__(self, scalar, device, positions: np.ndarray, radii: np.ndarray, trials: Sequence[TrialSpec], cfg: SimConfig):
+        T = len(trials)
+        P = positions.shape[0]
+        vec2 = force_functions(scalar).vec2
+        np_scalar = np.float64 if scalar == wp.float64 else np.float32
+        self.T, self.P, self.N = T, P, P // T
+
+        def zeros(dtype, n=P):
+            return wp.zeros(n, dtype=dtype, device=device)
+
+        def const(values, dtype):
+            return wp.array(np.asarray(values), dtype=dtype, device=device)
+
+        # particles
+        self.x = wp.array(positions.astype(np_scalar), dtype=vec2, device=device)
+        self.radius = const(radii.astype(np_scalar), scalar)
+        self.trial_slot = const(np.repeat(np.arange(T, dtype=np.int32), self.N), wp.int32)
+        self.alive = const(np.ones(P, np.int32), wp.int32)
+        self.exited = zeros(wp.int32)
+        self.exit_time = const(np.full(P, np.nan), wp.float64)
+        self.v_last = zeros(vec2)  # last stage velocity of the previous step
+        self.v_step = zeros(vec2)  # mean velocity of the previous step
+        # trials
+        g = np.array([t.g for t in trials])
+        self.trial_g = const(g.astype(np_scalar), scalar)
+        self.trial_exit_half = const(np.array([t.w_over_d for t in trials], dtype=np_scalar), scalar)  # w/2 = w/d (d = 2)
+        self.trial_status = const(np.full(T, SETTLING, np.int32), wp.int32)
+        self.trial_running = const(np.ones(T, np.int32), wp.int32)
+        self.trial_floor = const(np.ones(T, np.int32), wp.int32)
+        self.trial_time = zeros(wp.float64, T)
+        self.trial_settle_time = zeros(wp.float64, T)
+        self.trial_steps = zeros(wp.int64, T)
+        self.trial_evals = zeros(wp.int64, T)
+        self.trial_cg_iters = zeros(wp.int64, T)
+        self.trial_cg_fail = zeros(wp.int32, T)
+        self.trial_remaining = const(np.full(T, self.N, np.int32), wp.int32)
+        self.trial_max_time = const([cfg.protocol.resolved_max_time(x) for x in g], wp.float64)
+        self.trial_max_settle = const([cfg.protocol.resolved_max_settle_time(x) for x in g], wp.float64)
+
+    # Arrays that a rolled-back chunk must restore.
+    EVOLVING = (
+        "x", "alive", "exited", "exit_time", "v_last", "v_step",
+        "trial_status", "trial_running", "trial_floor", "trial_time", "trial_settle_time",
+        "trial_steps", "trial_evals", "trial_cg_iters", "trial_cg_fail", "trial_remaining",
+    )  # fmt: skip
+
+    def snapshot(self) -> dict:
+        return {name: wp.clone(getattr(self, name)) for name in self.EVOLVING}
+
+    def restore(self, snap: dict) -> None:
+        for name, arr in snap.items():
+            wp.copy(getattr(self, name), arr)
+
+
+class Simulation:
+    """Runs a batch of trials of one configuration to their ends.
+
+    Args:
+        config: the resolved configuration (w/d and g are taken per trial).
+        trials: the trials of the batch (conditions may differ; N is shared).
+        device: 'cpu', 'cuda' or 'cuda:k'.
+    """
+
+    def __init__(self, config: SimConfig, trials: Sequence[TrialSpec], device: str = "cpu"):
+        if not trials:
+            raise ConfigError("a batch needs at least one trial")
+        for t in trials:
+            validate(config.with_condition(w_over_d=t.w_over_d, g=t.g))
+        self.config = config
+        self.trials = list(trials)
+        self.device = resolve_device(device)
+        n = config.numerics
+        self.scalar = wp.float64 if n.precision == "float64" else wp.float32
+        self.tableau = TABLEAUX[n.integrator]
+        self.ff = force_functions(self.scalar)
+        self.k_nbr = neighbor_kernels(self.scalar)
+        self.k_solve = solve_kernels(self.scalar)
+        self.k_int = integrate_kernels(self.scalar)
+
+        pos, rad = [], []
+        for t in self.trials:
+            p, r = initial_state(config.with_condition(w_over_d=t.w_over_d).scene, config.protocol.floor_y, t.seed)
+            pos.append(p)
+            rad.append(r)
+        self.initial_radii = np.stack(rad)  # (T, N) float64 [<R>]
+        with wp.ScopedDevice(self.device):
+            self.state = BatchState(self.scalar, self.device, np.concatenate(pos), np.concatenate(rad), self.trials, config)
+            self._setup_model()
+            self._setup_scratch()
+        self.wall_time = 0.0
+        self._step_graph = None
+
+    # -- set-up -------------------------------------------------------------------
+    def _setup_model(self) -> None:
+        s, p, pr = self.config.scene, self.config.physics, self.config.protocol
+        S = self.scalar
+        m = self.ff.Model()
+        m.F0, m.b, m.c, m.rho = S(p.F0), S(p.b), S(p.c), S(p.rho)
+        m.coupling_range = S(p.coupling_range)
+        angle = math.radians(s.wall_angle_deg)
+        m.sin_a, m.cos_a = S(math.sin(angle)), S(math.cos(angle))
+        m.half_width = S(s.half_width if s.half_width is not None else -1.0)
+        m.outlet = 1 if s.outlet_walls else 0
+        m.wall_law = WALL_INVERSE if p.wall_law == "inverse" else WALL_LINEAR
+        m.floor_y = S(pr.floor_y)
+        m.removal_y = S(pr.removal_y)
+        self.model = m
+        rmax = float(self.initial_radii.max())
+        self.cutoff = p.coupling_range * 2.0 * rmax + self.config.numerics.skin
+        self.cell = self.cutoff * 1.001 + 1e-3
+
+    def _setup_scratch(self) -> None:
+        st, S, dev = self.state, self.scalar, self.device
+        vec2 = self.ff.vec2
+        P, T = st.P, st.T
+        self.xbuf = [wp.zeros(P, dtype=vec2) for _ in range(2)]
+        self.vbuf = [wp.zeros(P, dtype=vec2) for _ in range(2)]
+        self.ksum = wp.zeros(P, dtype=vec2)
+        self.x_ref = wp.zeros(P, dtype=vec2)
+        self.points = wp.zeros(P, dtype=wp.vec3)
+        self.max_nbr = 24
+        self.nbr = wp.zeros((P, self.max_nbr), dtype=wp.int32)
+        self.nbr_count = wp.zeros(P, dtype=wp.int32)
+        self.overflow = wp.zeros(1, dtype=wp.int32)
+        self.stale = wp.zeros(1, dtype=wp.int32)
+        self.chunk_vmax = wp.zeros(1, dtype=S)
+        self.trial_vmax = wp.zeros(T, dtype=S)
+        self.trial_vymax = wp.zeros(T, dtype=S)
+        self.trial_in_hopper = wp.zeros(T, dtype=wp.int32)
+        self.trial_unstable = wp.zeros(T, dtype=wp.int32)
+        # exact solver scratch
+        self.diag = wp.zeros(P, dtype=S)
+        self.res = wp.zeros(P, dtype=vec2)
+        self.direction = wp.zeros(P, dtype=vec2)
+        self.a_dir = wp.zeros(P, dtype=vec2)
+        self.per_particle = [wp.zeros(P, dtype=S) for _ in range(2)]
+        self.trial_res2 = wp.zeros(T, dtype=S)
+        self.trial_force2 = wp.zeros(T, dtype=S)
+        self.trial_new_res2 = wp.zeros(T, dtype=S)
+        self.trial_p_a_p = wp.zeros(T, dtype=S)
+        self.trial_beta = wp.zeros(T, dtype=S)
+        self.cg_active = wp.zeros(T, dtype=wp.int32)
+        self.any_active = wp.zeros(1, dtype=wp.int32)
+        self.stage_iters = wp.zeros(T, dtype=wp.int32)
+        # hash grid sized to the scene so that one trial rarely wraps onto itself
+        extent = np.ptp(st.x.numpy(), axis=0) + 2 * self.cell + 20.0
+        dims = [min(256, 1 << max(2, int(math.ceil(math.log2(e / self.cell + 1))))) for e in extent]
+        self.grid = wp.HashGrid(dims[0], dims[1], 3 * T, device=dev)
+
+    # -- neighbour lists ------------------------------------------------------------
+    def rebuild_lists(self) -> None:
+        st = self.state
+        while True:
+            wp.launch(self.k_nbr.lift_points, dim=st.P, inputs=[st.x, st.trial_slot, self.cell, self.points])
+            self.grid.build(self.points, self.cell)
+            self.overflow.zero_()
+            wp.launch(
+                self.k_nbr.build_lists,
+                dim=st.P,
+                inputs=[self.grid.id, self.points, st.x, st.alive, st.trial_slot, st.trial_running,
+                        self.scalar(self.cutoff), float(self.cutoff + 1e-3)],
+                outputs=[self.nbr, self.nbr_count, self.x_ref, self.overflow],
+            )  # fmt: skip
+            longest = int(self.overflow.numpy()[0])
+            if longest <= self.max_nbr:
+                return
+            self.max_nbr = longest + 8
+            self.nbr = wp.zeros((st.P, self.max_nbr), dtype=wp.int32, device=self.device)
+            self._step_graph = None  # the captured step holds the old list's pointer
+
+    # -- one step -------------------------------------------------------------------
+    def _stage_buffers(self, s: int):
+        st = self.state
+        x_in = st.x if s == 0 else self.xbuf[(s - 1) % 2]
+        v_in = st.v_last if s == 0 else self.vbuf[(s - 1) % 2]
+        return x_in, v_in, self.xbuf[s % 2], self.vbuf[s % 2]
+
+    def _stage_coefficients(self, s: int):
+        tab, S = self.tableau, self.scalar
+        a_next = tab.a[s + 1] if s + 1 < tab.stages else 0.0
+        return S(a_next), S(tab.b[s]), int(s == 0), int(s == tab.stages - 1)
+
+    def _lagged_stage(self, s: int) -> None:
+        st = self.state
+        x_in, v_in, x_out, v_out = self._stage_buffers(s)
+        wp.launch(
+            self.k_solve.lagged_stage,
+            dim=st.P,
+            inputs=[self.model, x_in, v_in, st.x, st.radius, st.alive, st.trial_slot, self.nbr, self.nbr_count,
+                    st.trial_running, st.trial_g, st.trial_exit_half, st.trial_floor,
+                    self.scalar(self.config.numerics.dt), *self._stage_coefficients(s)],
+            outputs=[v_out, self.ksum, x_out],
+        )  # fmt: skip
+
+    def _sum_per_trial(self, values, out) -> None:
+        st = self.state
+        wp.launch_tiled(
+            self.k_solve.sum_per_trial, dim=[st.T], inputs=[values.reshape((st.T, st.N)), st.N, out], block_dim=REDUCE_TILE
+        )
+
+    def _exact_stage(self, s: int) -> None:
+        st, k, S = self.state, self.k_solve, self.scalar
+        num = self.config.numerics
+        x_in, v_in, x_out, v_out = self._stage_buffers(s)
+        res2, other = self.per_particle
+        tol2 = S(num.tol**2)
+        wp.launch(
+            k.cg_begin,
+            dim=st.P,
+            inputs=[self.model, x_in, v_in, st.radius, st.alive, st.trial_slot, self.nbr, self.nbr_count,
+                    st.trial_running, st.trial_g, st.trial_exit_half, st.trial_floor],
+            outputs=[v_out, self.diag, self.res, self.direction, res2, other],
+        )  # fmt: skip
+        self._sum_per_trial(res2, self.trial_res2)
+        self._sum_per_trial(other, self.trial_force2)
+        self.any_active.zero_()
+        self.stage_iters.zero_()
+        wp.launch(k.cg_begin_trials, dim=st.T, inputs=[st.trial_running, self.trial_res2, self.trial_force2, tol2],
+                  outputs=[self.cg_active, self.any_active])  # fmt: skip
+
+        def iteration():
+            wp.launch(
+                k.cg_matvec,
+                dim=st.P,
+                inputs=[self.model, x_in, st.radius, st.alive, st.trial_slot, self.nbr, self.nbr_count,
+                        self.cg_active, self.diag, self.direction],
+                outputs=[self.a_dir, other],
+            )  # fmt: skip
+            self._sum_per_trial(other, self.trial_p_a_p)
+            wp.launch(
+                k.cg_step,
+                dim=st.P,
+                inputs=[st.alive, st.trial_slot, self.cg_active, self.trial_res2, self.trial_p_a_p, self.direction, self.a_dir],
+                outputs=[v_out, self.res, res2],
+            )
+            self._sum_per_trial(res2, self.trial_new_res2)
+            self.any_active.zero_()
+            wp.launch(
+                k.cg_trials,
+                dim=st.T,
+                inputs=[self.trial_force2, tol2, num.max_cg_iter, self.trial_new_res2],
+                outputs=[self.trial_res2, self.trial_beta, self.stage_iters, st.trial_cg_iters, st.trial_cg_fail,
+                         self.cg_active, self.any_active],
+            )  # fmt: skip
+            wp.launch(
+                k.cg_new_direction,
+                dim=st.P,
+                inputs=[st.alive, st.trial_slot, self.cg_active, self.trial_beta, self.res],
+                outputs=[self.direction],
+            )
+
+        wp.capture_while(self.any_active, iteration)
+        wp.launch(
+            k.exact_advance,
+            dim=st.P,
+            inputs=[st.alive, st.trial_slot, st.trial_running, v_out, st.x, S(num.dt), *self._stage_coefficients(s)],
+            outputs=[self.ksum, x_out],
+        )
+
+    def launch_step(self) -> None:
+        """One step through a captured graph: the step's launches are recorded once
+        (with their data-dependent CG loop as a conditional node) and replayed,
+        which removes Python's launch overhead on the CPU and CUDA alike."""
+        if self._step_graph is None:
+            with wp.ScopedCapture(device=self.device) as capture:
+                self.step()
+            self._step_graph = capture.graph
+        wp.capture_launch(self._step_graph)
+
+    def step(self) -> None:
+        """Advance every running trial by one step of dt."""
+        st, S = self.state, self.scalar
+        num, pr = self.config.numerics, self.config.protocol
+        stage = self._exact_stage if num.solver == "exact" else self._lagged_stage
+        for s in range(self.tableau.stages):
+            stage(s)
+        last = self.tableau.stages - 1
+        wp.launch(
+            self.k_int.finalize_step,
+            dim=st.P,
+            inputs=[self.xbuf[last % 2], self.vbuf[last % 2], self.ksum, st.radius, st.trial_slot, st.trial_status,
+                    st.trial_running, st.trial_time, st.trial_g, self.x_ref, S(num.dt), S((0.5 * num.skin) ** 2),
+                    S(pr.removal_y), CLOG_VY if pr.clog_component == "vy" else CLOG_SPEED],
+            outputs=[st.x, st.v_last, st.v_step, st.alive, st.exited, st.exit_time, self.trial_vmax, self.trial_vymax,
+                     self.trial_in_hopper, self.trial_unstable, self.chunk_vmax, self.stale],
+        )  # fmt: skip
+        wp.launch(
+            self.k_int.update_trials,
+            dim=st.T,
+            inputs=[float(num.dt), self.tableau.stages, S(pr.settle_speed), S(pr.clog_speed), st.trial_max_time,
+                    st.trial_max_settle, self.trial_vmax, self.trial_vymax, self.trial_in_hopper, self.trial_unstable],
+            outputs=[st.trial_status, st.trial_running, st.trial_floor, st.trial_time, st.trial_settle_time,
+                     st.trial_steps, st.trial_evals, st.trial_remaining],
+        )  # fmt: skip
+
+    # -- the loop -------------------------------------------------------------------
+    def run(self, progress: Callable[[np.ndarray, np.ndarray], None] | None = None, max_steps: int | None = None) -> list[TrialResult]:
+        """Run until every trial has ended; return one result per trial, in order.
+
+        progress(status (T,) int32, remaining (T,) int32) is called after every chunk.
+        max_steps: stop after this many steps of the batch (for benchmarks).
+        """
+        st = self.state
+        dt = self.config.numerics.dt
+        chunk = 1
+        done_steps = 0
+        t0 = time.perf_counter()
+        with wp.ScopedDevice(self.device):
+            while True:
+                running = st.trial_running.numpy()
+                if not running.any() or (max_steps is not None and done_steps >= max_steps):
+                    break
+                self.rebuild_lists()
+                snap = self.state.snapshot() if chunk > 1 else None
+                self.stale.zero_()
+                self.chunk_vmax.zero_()
+                n = chunk if max_steps is None else min(chunk, max_steps - done_steps)
+                for _ in range(n):
+                    self.launch_step()
+                if self.stale.numpy()[0] != 0 and snap is not None:
+                    self.state.restore(snap)
+                    chunk = max(1, chunk // 4)
+                    continue
+                done_steps += n
+                vmax = float(self.chunk_vmax.numpy()[0])
+                if self.stale.numpy()[0] != 0:
+                    # one step moved a particle past half the skin: far outside the
+                    # accuracy of any method; such trials are flagged by finalize_step
+                    chunk = 1
+                else:
+                    reach = 0.2 * self.config.numerics.skin / max(vmax * dt, 1e-300)
+                    chunk = int(max(1, min(MAX_CHUNK_STEPS, reach, 2 * chunk)))
+                if progress is not None:
+                    progress(st.trial_status.numpy(), st.trial_remaining.numpy())
+            wp.synchronize_device(self.device)
+        self.wall_time += time.perf_counter() - t0
+        return self.results()
+
+    # -- results --------------------------------------------------------------------
+    def results(self) -> list[TrialResult]:
+        st = self.state
+        N = st.N
+        status = st.trial_status.numpy()
+        t_end = st.trial_time.numpy()
+        t_settle = st.trial_settle_time.numpy()
+        steps = st.trial_steps.numpy()
+        evals = st.trial_evals.numpy()
+        cg_iters = st.trial_cg_iters.numpy()
+        cg_fail = st.trial_cg_fail.numpy()
+        x = st.x.numpy().astype(np.float64).reshape(st.T, N, 2)
+        exited = st.exited.numpy().reshape(st.T, N)
+        exit_time = st.exit_time.numpy().reshape(st.T, N)
+        out = []
+        for k, spec in enumerate(self.trials):
+            code = int(status[k])
+            outcome = STATUS_NAMES.get(code, "running")
+            keep = np.flatnonzero(exited[k] == 0).astype(np.int32)
+            message = ""
+            if code == UNSTABLE:
+                message = (
+                    f"integration blew up (non-finite or runaway velocity) with {self.tableau.name}, "
+                    f"solver {self.config.numerics.solver}, dt = {self.config.numerics.dt}: "
+                    "try a smaller --dt or the rk4 integrator"
+                )
+            elif cg_fail[k]:
+                message = f"conjugate gradients hit max_cg_iter in {int(cg_fail[k])} stages"
+            out.append(
+                TrialResult(
+                    seed=spec.seed,
+                    w_over_d=spec.w_over_d,
+                    g=spec.g,
+                    n_particles=N,
+                    outcome=outcome,
+                    n_remaining=int(len(keep)),
+                    n_exited=int(N - len(keep)),
+                    t_end=float(t_end[k]),
+                    t_settle=float(t_settle[k]),
+                    steps=int(steps[k]),
+                    force_evals=int(evals[k]),
+                    cg_iters=int(cg_iters[k]),
+                    wall_time=self.wall_time / len(self.trials),
+                    exit_times=exit_time[k].copy(),
+                    final_ids=keep,
+                    final_positions=x[k, keep].copy(),
+                    final_radii=self.initial_radii[k, keep].copy(),
+                    message=message,
+                )
+            )
+        return out
+
+
+def simulate(config: SimConfig, trials: Sequence[TrialSpec], device: str = "cpu", progress=None) -> list[TrialResult]:
+    """Run one batch of trials; see :class:`Simulation`."""
+    return Simulation(config, trials, device).run(progress)

@@ -1,0 +1,126 @@
+"""Force laws of the overdamped Durian bubble model, as Warp functions (DESIGN.md §1).
+
+Every formula lives here once; the kernels in `solve.py` call these functions.
+All functions are built per precision by :func:`force_functions` (float64 or
+float32), so one source serves both.
+
+Sign convention: forces on particle i; the contact force pushes i away from j.
+"""
+
+
+import functools
+from types import SimpleNamespace
+
+import warp as wp
+
+WALL_LINEAR = 0
+"""Wall law F0 (1 - d/R_i): the wall is a particle of radius 0 (paper, Eq. 2)."""
+WALL_INVERSE = 1
+"""Wall law F0 (1/d - 1/R_i), d >= 0.01 (the 2017 reference code)."""
+
+
+@functools.cache
+def force_functions(scalar):
+    """Warp structs and functions for one scalar type (wp.float64 or wp.float32)."""
+    vec2 = wp.types.vector(2, scalar)
+
+    @wp.struct
+    class Model:
+        """Constants shared by every trial of a batch (units: F0 = b = c = rho = 1)."""
+
+        F0: scalar  # contact stiffness [force]
+        b: scalar  # viscous coupling between touching particles [force / speed]
+        c: scalar  # plate drag coefficient per R^2 [force / (speed <R>^2)]
+        rho: scalar  # density: gravity force rho g R^2
+        coupling_range: scalar  # couple pairs with r < coupling_range (R_i + R_j)
+        sin_a: scalar  # sine of the slanted-wall angle from the horizontal
+        cos_a: scalar
+        half_width: scalar  # side walls x = +-X; <= 0: none
+        outlet: int  # 1: vertical exit-channel walls x = +-w/2 below y = 0
+        wall_law: int  # WALL_LINEAR or WALL_INVERSE
+        floor_y: scalar  # temporary floor while settling [<R>]
+        removal_y: scalar  # particles below leave the computation [<R>]
+
+    @wp.func
+    def contact_force(xi: vec2, xj: vec2, ri: scalar, rj: scalar, F0: scalar) -> vec2:
+        """Repulsion on i from j (paper Eq. 2, sign read as repulsive):
+        F0 (1 - |r_ij| / (R_i + R_j)) (x_i - x_j) / |r_ij| when |r_ij| < R_i + R_j."""
+        d = xi - xj
+        r = wp.length(d)
+        s = ri + rj
+        if r < s and r > scalar(0.0):
+            return d * (F0 * (scalar(1.0) / r - scalar(1.0) / s))
+        return vec2(scalar(0.0), scalar(0.0))
+
+    @wp.func
+    def wall_magnitude(dist: scalar, radius: scalar, F0: scalar, law: int) -> scalar:
+        """Push of a wall at distance `dist` from a centre of radius R_i, along the
+        wall normal: F0 (1 - d/R_i) (paper: wall = particle of radius 0) or
+        F0 (1/d - 1/R_i) with d clamped at 0.01 (2017 code); zero when d >= R_i."""
+        if dist >= radius:
+            return scalar(0.0)
+        if law == WALL_INVERSE:
+            return F0 * (scalar(1.0) / wp.max(dist, scalar(0.01)) - scalar(1.0) / radius)
+        return F0 * (scalar(1.0) - dist / radius)
+
+    @wp.func
+    def slanted_wall_force(x: vec2, radius: scalar, corner: vec2, along: vec2, normal: vec2, m: Model) -> vec2:
+        """A slanted wall: the half-line from the exit corner `corner` in direction
+        `along`, inward normal `normal`.  Where the foot of the perpendicular falls
+        beyond the corner, the corner acts as a point wall (radius 0)."""
+        q = x - corner
+        t = wp.dot(q, along)
+        if t > scalar(0.0):
+            return normal * wall_magnitude(wp.dot(q, normal), radius, m.F0, m.wall_law)
+        dist = wp.length(q)
+        if dist > scalar(0.0) and dist < radius:
+            return q * (wall_magnitude(dist, radius, m.F0, m.wall_law) / dist)
+        return vec2(scalar(0.0), scalar(0.0))
+
+    @wp.func
+    def wall_force(x: vec2, radius: scalar, exit_half: scalar, floor_on: int, m: Model) -> vec2:
+        """Sum of all wall forces on a particle centred at x: both slanted walls and
+        their exit corners, the side walls, the exit channel and the temporary floor."""
+        zero = scalar(0.0)
+        f = slanted_wall_force(x, radius, vec2(-exit_half, zero), vec2(-m.cos_a, m.sin_a), vec2(m.sin_a, m.cos_a), m)
+        f += slanted_wall_force(x, radius, vec2(exit_half, zero), vec2(m.cos_a, m.sin_a), vec2(-m.sin_a, m.cos_a), m)
+        if m.half_width > zero:
+            f += vec2(wall_magnitude(x[0] + m.half_width, radius, m.F0, m.wall_law), zero)
+            f -= vec2(wall_magnitude(m.half_width - x[0], radius, m.F0, m.wall_law), zero)
+        if m.outlet != 0 and x[1] < zero:
+            f += vec2(wall_magnitude(x[0] + exit_half, radius, m.F0, m.wall_law), zero)
+            f -= vec2(wall_magnitude(exit_half - x[0], radius, m.F0, m.wall_law), zero)
+        if floor_on != 0:
+            f += vec2(zero, wall_magnitude(x[1] - m.floor_y, radius, m.F0, m.wall_law))
+        return f
+
+    @wp.func
+    def body_force(radius: scalar, g: scalar, m: Model) -> vec2:
+        """Gravity -rho g R_i^2 y_hat (paper, proportional to the particle area)."""
+        return vec2(scalar(0.0), -m.rho * g * radius * radius)
+
+    @wp.func
+    def drag_coefficient(radius: scalar, m: Model) -> scalar:
+        """Plate drag c R_i^2: the drag force is -c R_i^2 v_i (paper)."""
+        return m.c * radius * radius
+
+    @wp.func
+    def coupled(xi: vec2, xj: vec2, ri: scalar, rj: scalar, m: Model) -> int:
+        """1 when i and j feel the viscous force b (v_j - v_i): |r_ij| < range (R_i + R_j)."""
+        s = m.coupling_range * (ri + rj)
+        d = xi - xj
+        if wp.dot(d, d) < s * s:
+            return 1
+        return 0
+
+    return SimpleNamespace(
+        scalar=scalar,
+        vec2=vec2,
+        Model=Model,
+        contact_force=contact_force,
+        wall_magnitude=wall_magnitude,
+        wall_force=wall_force,
+        body_force=body_force,
+        drag_coefficient=drag_coefficient,
+        coupled=coupled,
+    )

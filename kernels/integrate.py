@@ -1,0 +1,178 @@
+"""End-of-step bookkeeping: commit the step, exits, removal, per-trial reductions
+and the per-trial state machine (settle -> flow -> clogged / drained / timeout).
+
+All per-trial reductions are maxima or integer counts taken with atomics: both are
+exact and order independent, so they repeat bit for bit run to run.
+"""
+
+
+import functools
+from dataclasses import dataclass
+from types import SimpleNamespace
+
+import warp as wp
+
+from hopper.kernels.forces import force_functions
+
+# Trial status codes (trial_status array).
+SETTLING = 0
+FLOWING = 1
+CLOGGED = 2
+DRAINED = 3
+TIMEOUT = 4
+UNSTABLE = 5
+STATUS_NAMES = {CLOGGED: "clogged", DRAINED: "drained", TIMEOUT: "timeout", UNSTABLE: "unstable"}
+
+CLOG_SPEED = 0
+"""Clog test on |v| (paper)."""
+CLOG_VY = 1
+"""Clog test on |v_y| (2017 code)."""
+
+
+@dataclass(frozen=True)
+class Tableau:
+    """An explicit Runge-Kutta method whose stage s+1 depends on stage s only:
+    x_{s+1} = x0 + a[s+1] dt k_s, x_new = x0 + dt sum_s b[s] k_s."""
+
+    name: str
+    a: tuple[float, ...]
+    b: tuple[float, ...]
+    order: int
+
+    @property
+    def stages(self) -> int:
+        return len(self.b)
+
+
+TABLEAUX = {
+    "euler": Tableau("euler", (0.0,), (1.0,), 1),
+    "heun": Tableau("heun", (0.0, 1.0), (0.5, 0.5), 2),
+    "rk4": Tableau("rk4", (0.0, 0.5, 0.5, 1.0), (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0), 4),
+}
+
+
+@functools.cache
+def integrate_kernels(scalar):
+    vec2 = force_functions(scalar).vec2
+
+    @wp.kernel
+    def finalize_step(
+        x_new: wp.array(dtype=vec2),  # the step's result positions, (P,)
+        v_stage: wp.array(dtype=vec2),  # the last stage's velocities, (P,)
+        ksum: wp.array(dtype=vec2),  # sum_s b_s k_s: the step's mean velocity, (P,)
+        radius: wp.array(dtype=scalar),
+        trial_slot: wp.array(dtype=wp.int32),
+        trial_status: wp.array(dtype=wp.int32),
+        trial_running: wp.array(dtype=wp.int32),
+        trial_time: wp.array(dtype=wp.float64),  # time since opening, before this step
+        trial_g: wp.array(dtype=scalar),
+        x_ref: wp.array(dtype=vec2),  # positions when the lists were built
+        dt: scalar,
+        skin_half2: scalar,  # (skin / 2)^2: lists stale beyond this displacement
+        removal_y: scalar,
+        clog_component: int,
+        x: wp.array(dtype=vec2),  # out: committed positions
+        v_last: wp.array(dtype=vec2),  # out: last stage velocity (lagged warm start)
+        v_step: wp.array(dtype=vec2),  # out: the step's mean velocity
+        alive: wp.array(dtype=wp.int32),  # in/out
+        exited: wp.array(dtype=wp.int32),  # in/out
+        exit_time: wp.array(dtype=wp.float64),  # in/out
+        trial_vmax: wp.array(dtype=scalar),  # out: max clog metric / g above the exit
+        trial_vymax: wp.array(dtype=scalar),  # out: max |v_y| / g above the exit
+        trial_in_hopper: wp.array(dtype=wp.int32),  # out: particles not yet out
+        trial_unstable: wp.array(dtype=wp.int32),  # out
+        chunk_vmax: wp.array(dtype=scalar),  # out: (1,) max speed over the chunk
+        stale: wp.array(dtype=wp.int32),  # out: (1,) some list went stale
+    ):
+        i = wp.tid()
+        t = trial_slot[i]
+        if alive[i] == 0 or trial_running[t] == 0:
+            return
+        p = x_new[i]
+        ve = ksum[i]
+        x[i] = p
+        v_last[i] = v_stage[i]
+        v_step[i] = ve
+        speed = wp.length(ve)
+        # NaN fails every comparison: this also catches non-finite values.
+        if not (speed * dt < scalar(0.5) * radius[i]):
+            wp.atomic_max(trial_unstable, t, 1)
+        if not (wp.abs(p[0]) + wp.abs(p[1]) < scalar(1.0e7)):
+            wp.atomic_max(trial_unstable, t, 1)
+        g = trial_g[t]
+        if exited[i] == 0:
+            if trial_status[t] == FLOWING and p[1] < scalar(0.0):
+                exited[i] = 1
+                exit_time[i] = trial_time[t] + wp.float64(dt)
+            else:
+                wp.atomic_add(trial_in_hopper, t, 1)
+                if p[1] > scalar(0.0):
+                    vy = wp.abs(ve[1]) / g
+                    wp.atomic_max(trial_vymax, t, vy)
+                    if clog_component == CLOG_VY:
+                        wp.atomic_max(trial_vmax, t, vy)
+                    else:
+                        wp.atomic_max(trial_vmax, t, speed / g)
+        if p[1] < removal_y:
+            alive[i] = 0
+        wp.atomic_max(chunk_vmax, 0, speed)
+        d = p - x_ref[i]
+        if wp.dot(d, d) > skin_half2:
+            stale[0] = 1
+
+    @wp.kernel
+    def update_trials(
+        dt: wp.float64,
+        n_stages: int,
+        settle_speed: scalar,
+        clog_speed: scalar,
+        trial_max_time: wp.array(dtype=wp.float64),
+        trial_max_settle: wp.array(dtype=wp.float64),
+        trial_vmax: wp.array(dtype=scalar),  # in, reset to 0
+        trial_vymax: wp.array(dtype=scalar),  # in, reset to 0
+        trial_in_hopper: wp.array(dtype=wp.int32),  # in, reset to 0
+        trial_unstable: wp.array(dtype=wp.int32),
+        trial_status: wp.array(dtype=wp.int32),  # in/out
+        trial_running: wp.array(dtype=wp.int32),  # out
+        trial_floor: wp.array(dtype=wp.int32),  # out
+        trial_time: wp.array(dtype=wp.float64),  # in/out: time since opening
+        trial_settle_time: wp.array(dtype=wp.float64),  # in/out
+        trial_steps: wp.array(dtype=wp.int64),  # in/out
+        trial_evals: wp.array(dtype=wp.int64),  # in/out
+        trial_remaining: wp.array(dtype=wp.int32),  # out: particles in the hopper
+    ):
+        t = wp.tid()
+        status = trial_status[t]
+        if status > FLOWING:
+            return
+        trial_steps[t] = trial_steps[t] + wp.int64(1)
+        trial_evals[t] = trial_evals[t] + wp.int64(n_stages)
+        in_hopper = trial_in_hopper[t]
+        trial_remaining[t] = in_hopper
+        if trial_unstable[t] != 0:
+            status = UNSTABLE
+        elif status == SETTLING:
+            st = trial_settle_time[t] + dt
+            trial_settle_time[t] = st
+            if trial_vymax[t] < settle_speed:
+                status = FLOWING
+                trial_floor[t] = 0
+            elif st >= trial_max_settle[t]:
+                status = TIMEOUT
+        else:
+            tt = trial_time[t] + dt
+            trial_time[t] = tt
+            if in_hopper == 0:
+                status = DRAINED
+            elif trial_vmax[t] < clog_speed:
+                status = CLOGGED
+            elif tt >= trial_max_time[t]:
+                status = TIMEOUT
+        trial_status[t] = status
+        if status > FLOWING:
+            trial_running[t] = 0
+        trial_vmax[t] = scalar(0.0)
+        trial_vymax[t] = scalar(0.0)
+        trial_in_hopper[t] = 0
+
+    return SimpleNamespace(finalize_step=finalize_step, update_trials=update_trials)

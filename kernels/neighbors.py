@@ -1,0 +1,81 @@
+"""Neighbour lists with a Verlet skin, from Warp's hash grid.
+
+Trials of a batch share one `wp.HashGrid`: trial k's particles are lifted to the
+plane z = (3k + 1.5) h, h the cell size, so that a query (radius <= h) never
+reaches another trial's cells.  Each list is sorted by particle index, so force
+sums run in an order that does not depend on the hash grid, the batch size or
+when the list was rebuilt: results are bit-identical across batch sizes.
+"""
+
+
+import functools
+from types import SimpleNamespace
+
+import warp as wp
+
+
+@functools.cache
+def neighbor_kernels(scalar):
+    vec2 = wp.types.vector(2, scalar)
+
+    @wp.kernel
+    def lift_points(
+        x: wp.array(dtype=vec2),  # positions [<R>], (P,)
+        trial_slot: wp.array(dtype=wp.int32),  # index of the particle's trial in the batch, (P,)
+        cell: float,  # hash-grid cell size [<R>]
+        points: wp.array(dtype=wp.vec3),  # out: lifted points, (P,) float32
+    ):
+        i = wp.tid()
+        p = x[i]
+        points[i] = wp.vec3(float(p[0]), float(p[1]), (float(trial_slot[i]) * 3.0 + 1.5) * cell)
+
+    @wp.kernel
+    def build_lists(
+        grid: wp.uint64,
+        points: wp.array(dtype=wp.vec3),
+        x: wp.array(dtype=vec2),  # positions [<R>], (P,)
+        alive: wp.array(dtype=wp.int32),  # 1 while the particle is computed, (P,)
+        trial_slot: wp.array(dtype=wp.int32),  # (P,)
+        trial_running: wp.array(dtype=wp.int32),  # 1 while the trial runs, (T,)
+        cutoff: scalar,  # list radius = interaction range + skin [<R>]
+        query_radius: float,
+        nbr: wp.array2d(dtype=wp.int32),  # out: neighbour indices, (P, max_nbr)
+        nbr_count: wp.array(dtype=wp.int32),  # out: (P,)
+        x_ref: wp.array(dtype=vec2),  # out: positions at build time, (P,)
+        overflow: wp.array(dtype=wp.int32),  # out: max list length seen, (1,)
+    ):
+        i = wp.tid()
+        nbr_count[i] = 0
+        x_ref[i] = x[i]
+        if alive[i] == 0 or trial_running[trial_slot[i]] == 0:
+            return
+        max_nbr = nbr.shape[1]
+        xi = x[i]
+        ti = trial_slot[i]
+        c2 = cutoff * cutoff
+        count = int(0)
+        query = wp.hash_grid_query(grid, points[i], query_radius)
+        j = int(0)
+        while wp.hash_grid_query_next(query, j):
+            if j != i and trial_slot[j] == ti and alive[j] != 0:
+                d = x[j] - xi
+                if wp.dot(d, d) < c2:
+                    if count < max_nbr:
+                        nbr[i, count] = j
+                    count += 1
+        if count > max_nbr:
+            wp.atomic_max(overflow, 0, count)
+        n = wp.min(count, max_nbr)
+        # insertion sort by index: a summation order independent of the grid
+        for a in range(1, n):
+            key = nbr[i, a]
+            b = a - 1
+            while b >= 0:
+                if nbr[i, b] <= key:
+                    break
+                nbr[i, b + 1] = nbr[i, b]
+                b -= 1
+            nbr[i, b + 1] = key
+        nbr_count[i] = n
+
+    return SimpleNamespace(lift_points=lift_points, build_lists=build_lists)

@@ -1,0 +1,343 @@
+"""The velocity solve of the overdamped model, per RK stage (DESIGN.md §1).
+
+Force balance on every particle i,
+
+    sum_j [F_contact_ij + b (v_j - v_i)] + F_wall_i - rho g R_i^2 y - c R_i^2 v_i = 0,
+
+is the sparse SPD system (C + b L) v = F with C = diag(c R_i^2) and L the graph
+Laplacian of the viscous-coupling graph:
+
+    (c R_i^2 + b n_i) v_i - b sum_{j coupled} v_j = F_i.
+
+Two ways to solve it:
+- lagged: one Jacobi sweep, v_i = (F_i + b sum_j v_j^prev) / (c R_i^2 + b n_i),
+  neighbours' velocities from the previous stage (the 2017 reference code);
+- exact: conjugate gradients per trial, warm-started from the previous stage,
+  until |F - A v| <= tol |F| for that trial (the paper's model).
+
+Per-particle gathers over sorted neighbour lists, no float atomics: sums are
+reproducible run to run and independent of the batch.
+"""
+
+
+import functools
+from types import SimpleNamespace
+
+import warp as wp
+
+from hopper.kernels.forces import force_functions
+
+REDUCE_TILE = 256
+"""Threads per trial in the per-trial reductions (one tile block per trial)."""
+
+
+@functools.cache
+def solve_kernels(scalar):
+    ff = force_functions(scalar)
+    vec2, Model = ff.vec2, ff.Model
+    contact_force, wall_force, body_force = ff.contact_force, ff.wall_force, ff.body_force
+    drag_coefficient, coupled = ff.drag_coefficient, ff.coupled
+
+    @wp.func
+    def gather(
+        i: int,
+        x: wp.array(dtype=vec2),
+        v_nbr: wp.array(dtype=vec2),
+        radius: wp.array(dtype=scalar),
+        alive: wp.array(dtype=wp.int32),
+        nbr: wp.array2d(dtype=wp.int32),
+        nbr_count: wp.array(dtype=wp.int32),
+        g: scalar,
+        exit_half: scalar,
+        floor_on: int,
+        m: Model,
+    ):
+        """Velocity-independent force F_i, diagonal c R_i^2 + b n_i and b sum_j v_j
+        over the coupled neighbours j of particle i."""
+        xi = x[i]
+        ri = radius[i]
+        force = body_force(ri, g, m) + wall_force(xi, ri, exit_half, floor_on, m)
+        diag = drag_coefficient(ri, m)
+        vsum = vec2(scalar(0.0), scalar(0.0))
+        for k in range(nbr_count[i]):
+            j = nbr[i, k]
+            if alive[j] != 0:
+                xj = x[j]
+                rj = radius[j]
+                force += contact_force(xi, xj, ri, rj, m.F0)
+                if coupled(xi, xj, ri, rj, m) != 0:
+                    diag += m.b
+                    vsum += m.b * v_nbr[j]
+        return force, diag, vsum
+
+    @wp.func
+    def advance(
+        i: int,
+        v: vec2,
+        x0: wp.array(dtype=vec2),
+        ksum: wp.array(dtype=vec2),
+        x_out: wp.array(dtype=vec2),
+        dt: scalar,
+        a_next: scalar,
+        b_stage: scalar,
+        first: int,
+        last: int,
+    ):
+        """Explicit RK bookkeeping for stage velocity v = k_s: accumulate
+        sum_s b_s k_s; write the next stage's positions x0 + a_{s+1} dt k_s, or on
+        the last stage the step's result x0 + dt sum_s b_s k_s."""
+        ks = b_stage * v
+        if first == 0:
+            ks = ksum[i] + ks
+        ksum[i] = ks
+        if last != 0:
+            x_out[i] = x0[i] + dt * ks
+        else:
+            x_out[i] = x0[i] + (a_next * dt) * v
+
+    @wp.func
+    def skip(i: int, alive: wp.array(dtype=wp.int32), trial_slot: wp.array(dtype=wp.int32), trial_running: wp.array(dtype=wp.int32)) -> int:
+        if alive[i] == 0 or trial_running[trial_slot[i]] == 0:
+            return 1
+        return 0
+
+    @wp.kernel
+    def lagged_stage(
+        m: Model,
+        x_in: wp.array(dtype=vec2),  # stage positions [<R>], (P,)
+        v_nbr: wp.array(dtype=vec2),  # previous stage's velocities [<R>/time], (P,)
+        x0: wp.array(dtype=vec2),  # positions at the start of the step, (P,)
+        radius: wp.array(dtype=scalar),  # (P,)
+        alive: wp.array(dtype=wp.int32),  # (P,)
+        trial_slot: wp.array(dtype=wp.int32),  # (P,)
+        nbr: wp.array2d(dtype=wp.int32),
+        nbr_count: wp.array(dtype=wp.int32),
+        trial_running: wp.array(dtype=wp.int32),  # (T,)
+        trial_g: wp.array(dtype=scalar),  # (T,)
+        trial_exit_half: wp.array(dtype=scalar),  # (T,)
+        trial_floor: wp.array(dtype=wp.int32),  # (T,)
+        dt: scalar,
+        a_next: scalar,
+        b_stage: scalar,
+        first: int,
+        last: int,
+        v_out: wp.array(dtype=vec2),  # out: this stage's velocities, (P,)
+        ksum: wp.array(dtype=vec2),  # in/out: sum_s b_s k_s, (P,)
+        x_out: wp.array(dtype=vec2),  # out: next stage's positions, (P,)
+    ):
+        i = wp.tid()
+        if skip(i, alive, trial_slot, trial_running) != 0:
+            v_out[i] = vec2(scalar(0.0), scalar(0.0))
+            x_out[i] = x0[i]
+            return
+        t = trial_slot[i]
+        force, diag, vsum = gather(i, x_in, v_nbr, radius, alive, nbr, nbr_count, trial_g[t], trial_exit_half[t], trial_floor[t], m)
+        v = (force + vsum) / diag
+        v_out[i] = v
+        advance(i, v, x0, ksum, x_out, dt, a_next, b_stage, first, last)
+
+    @wp.kernel
+    def cg_begin(
+        m: Model,
+        x_in: wp.array(dtype=vec2),
+        v_prev: wp.array(dtype=vec2),  # warm start: previous stage's velocities
+        radius: wp.array(dtype=scalar),
+        alive: wp.array(dtype=wp.int32),
+        trial_slot: wp.array(dtype=wp.int32),
+        nbr: wp.array2d(dtype=wp.int32),
+        nbr_count: wp.array(dtype=wp.int32),
+        trial_running: wp.array(dtype=wp.int32),
+        trial_g: wp.array(dtype=scalar),
+        trial_exit_half: wp.array(dtype=scalar),
+        trial_floor: wp.array(dtype=wp.int32),
+        v: wp.array(dtype=vec2),  # out: iterate, (P,)
+        diag: wp.array(dtype=scalar),  # out: c R_i^2 + b n_i, (P,)
+        res: wp.array(dtype=vec2),  # out: residual F - A v, (P,)
+        direction: wp.array(dtype=vec2),  # out: search direction p = res, (P,)
+        res2: wp.array(dtype=scalar),  # out: |res_i|^2, (P,)
+        force2: wp.array(dtype=scalar),  # out: |F_i|^2, (P,)
+    ):
+        i = wp.tid()
+        zero = vec2(scalar(0.0), scalar(0.0))
+        if skip(i, alive, trial_slot, trial_running) != 0:
+            v[i] = zero
+            res[i] = zero
+            direction[i] = zero
+            diag[i] = scalar(1.0)
+            res2[i] = scalar(0.0)
+            force2[i] = scalar(0.0)
+            return
+        t = trial_slot[i]
+        force, d, vsum = gather(i, x_in, v_prev, radius, alive, nbr, nbr_count, trial_g[t], trial_exit_half[t], trial_floor[t], m)
+        vi = v_prev[i]
+        r = force - (d * vi - vsum)
+        v[i] = vi
+        diag[i] = d
+        res[i] = r
+        direction[i] = r
+        res2[i] = wp.dot(r, r)
+        force2[i] = wp.dot(force, force)
+
+    @wp.kernel
+    def cg_matvec(
+        m: Model,
+        x_in: wp.array(dtype=vec2),
+        radius: wp.array(dtype=scalar),
+        alive: wp.array(dtype=wp.int32),
+        trial_slot: wp.array(dtype=wp.int32),
+        nbr: wp.array2d(dtype=wp.int32),
+        nbr_count: wp.array(dtype=wp.int32),
+        cg_active: wp.array(dtype=wp.int32),  # (T,)
+        diag: wp.array(dtype=scalar),
+        direction: wp.array(dtype=vec2),
+        a_dir: wp.array(dtype=vec2),  # out: A p, (P,)
+        p_a_p: wp.array(dtype=scalar),  # out: p_i . (A p)_i, (P,)
+    ):
+        i = wp.tid()
+        if alive[i] == 0 or cg_active[trial_slot[i]] == 0:
+            p_a_p[i] = scalar(0.0)
+            return
+        xi = x_in[i]
+        ri = radius[i]
+        s = vec2(scalar(0.0), scalar(0.0))
+        for k in range(nbr_count[i]):
+            j = nbr[i, k]
+            if alive[j] != 0:
+                if coupled(xi, x_in[j], ri, radius[j], m) != 0:
+                    s += direction[j]
+        pi = direction[i]
+        ap = diag[i] * pi - m.b * s
+        a_dir[i] = ap
+        p_a_p[i] = wp.dot(pi, ap)
+
+    @wp.kernel
+    def cg_step(
+        alive: wp.array(dtype=wp.int32),
+        trial_slot: wp.array(dtype=wp.int32),
+        cg_active: wp.array(dtype=wp.int32),
+        trial_res2: wp.array(dtype=scalar),  # (T,) sum |r|^2
+        trial_p_a_p: wp.array(dtype=scalar),  # (T,) sum p . A p
+        direction: wp.array(dtype=vec2),
+        a_dir: wp.array(dtype=vec2),
+        v: wp.array(dtype=vec2),  # in/out
+        res: wp.array(dtype=vec2),  # in/out
+        res2: wp.array(dtype=scalar),  # out: new |r_i|^2
+    ):
+        i = wp.tid()
+        t = trial_slot[i]
+        if alive[i] == 0 or cg_active[t] == 0:
+            res2[i] = scalar(0.0)
+            return
+        alpha = trial_res2[t] / trial_p_a_p[t]
+        v[i] = v[i] + alpha * direction[i]
+        r = res[i] - alpha * a_dir[i]
+        res[i] = r
+        res2[i] = wp.dot(r, r)
+
+    @wp.kernel
+    def cg_begin_trials(
+        trial_running: wp.array(dtype=wp.int32),
+        trial_res2: wp.array(dtype=scalar),
+        trial_force2: wp.array(dtype=scalar),
+        tol2: scalar,
+        cg_active: wp.array(dtype=wp.int32),  # out
+        any_active: wp.array(dtype=wp.int32),  # out (zeroed before)
+    ):
+        t = wp.tid()
+        active = 0
+        if trial_running[t] != 0 and trial_res2[t] > tol2 * trial_force2[t]:
+            active = 1
+            any_active[0] = 1
+        cg_active[t] = active
+
+    @wp.kernel
+    def cg_trials(
+        trial_force2: wp.array(dtype=scalar),
+        tol2: scalar,
+        max_iter: int,
+        trial_new_res2: wp.array(dtype=scalar),  # (T,) after the step
+        trial_res2: wp.array(dtype=scalar),  # in/out (T,)
+        trial_beta: wp.array(dtype=scalar),  # out (T,)
+        stage_iters: wp.array(dtype=wp.int32),  # in/out (T,) iterations this stage
+        trial_cg_iters: wp.array(dtype=wp.int64),  # in/out (T,) all iterations
+        trial_cg_fail: wp.array(dtype=wp.int32),  # in/out (T,) stages that hit max_iter
+        cg_active: wp.array(dtype=wp.int32),  # in/out
+        any_active: wp.array(dtype=wp.int32),  # out (zeroed before)
+    ):
+        t = wp.tid()
+        if cg_active[t] == 0:
+            return
+        new = trial_new_res2[t]
+        trial_beta[t] = new / trial_res2[t]
+        trial_res2[t] = new
+        n = stage_iters[t] + 1
+        stage_iters[t] = n
+        trial_cg_iters[t] = trial_cg_iters[t] + wp.int64(1)
+        if new <= tol2 * trial_force2[t]:
+            cg_active[t] = 0
+        elif n >= max_iter:
+            cg_active[t] = 0
+            trial_cg_fail[t] = trial_cg_fail[t] + 1
+        else:
+            any_active[0] = 1
+
+    @wp.kernel
+    def cg_new_direction(
+        alive: wp.array(dtype=wp.int32),
+        trial_slot: wp.array(dtype=wp.int32),
+        cg_active: wp.array(dtype=wp.int32),
+        trial_beta: wp.array(dtype=scalar),
+        res: wp.array(dtype=vec2),
+        direction: wp.array(dtype=vec2),  # in/out: p = r + beta p
+    ):
+        i = wp.tid()
+        t = trial_slot[i]
+        if alive[i] == 0 or cg_active[t] == 0:
+            return
+        direction[i] = res[i] + trial_beta[t] * direction[i]
+
+    @wp.kernel
+    def exact_advance(
+        alive: wp.array(dtype=wp.int32),
+        trial_slot: wp.array(dtype=wp.int32),
+        trial_running: wp.array(dtype=wp.int32),
+        v: wp.array(dtype=vec2),  # the solved stage velocities
+        x0: wp.array(dtype=vec2),
+        dt: scalar,
+        a_next: scalar,
+        b_stage: scalar,
+        first: int,
+        last: int,
+        ksum: wp.array(dtype=vec2),
+        x_out: wp.array(dtype=vec2),
+    ):
+        i = wp.tid()
+        if skip(i, alive, trial_slot, trial_running) != 0:
+            x_out[i] = x0[i]
+            return
+        advance(i, v[i], x0, ksum, x_out, dt, a_next, b_stage, first, last)
+
+    @wp.kernel
+    def sum_per_trial(
+        values: wp.array2d(dtype=scalar),  # (T, N) per-particle values of each trial
+        n: int,
+        out: wp.array(dtype=scalar),  # out: (T,) row sums
+    ):
+        """Deterministic per-trial sum: one tile block per trial, fixed tree order."""
+        t, lane = wp.tid()
+        acc = wp.tile_zeros(shape=1, dtype=scalar)
+        for j in range(0, n, REDUCE_TILE):
+            acc += wp.tile_sum(wp.tile_load(values[t], shape=REDUCE_TILE, offset=j))
+        wp.tile_store(out, acc, offset=t)
+
+    return SimpleNamespace(
+        lagged_stage=lagged_stage,
+        cg_begin=cg_begin,
+        cg_begin_trials=cg_begin_trials,
+        cg_matvec=cg_matvec,
+        cg_step=cg_step,
+        cg_trials=cg_trials,
+        cg_new_direction=cg_new_direction,
+        exact_advance=exact_advance,
+        sum_per_trial=sum_per_trial,
+    )
