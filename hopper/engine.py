@@ -39,7 +39,7 @@ from hopper.kernels.solve import REDUCE_TILE, solve_kernels
 from hopper.outcomes import TrialResult
 from hopper.scene import initial_state
 
-wp.config.quiet = True
+wp.config.log_level = wp.LOG_WARNING  # no banner or module-load lines on the CLI
 
 MAX_CHUNK_STEPS = 400
 """Most steps between two neighbour-list rebuilds."""
@@ -134,7 +134,15 @@ class Simulation:
         device: 'cpu', 'cuda' or 'cuda:k'.
     """
 
-    def __init__(self, config: SimConfig, trials: Sequence[TrialSpec], device: str = "cpu"):
+    def __init__(
+        self,
+        config: SimConfig,
+        trials: Sequence[TrialSpec],
+        device: str = "cpu",
+        initial: tuple[np.ndarray, np.ndarray] | None = None,
+    ):
+        """initial: optional (positions (T, N, 2), radii (T, N)) float64 [<R>] instead
+        of the seeded fill (tests and replays of constructed configurations)."""
         if not trials:
             raise ConfigError("a batch needs at least one trial")
         for t in trials:
@@ -150,11 +158,16 @@ class Simulation:
         self.k_solve = solve_kernels(self.scalar)
         self.k_int = integrate_kernels(self.scalar)
 
-        pos, rad = [], []
-        for t in self.trials:
-            p, r = initial_state(config.with_condition(w_over_d=t.w_over_d).scene, config.protocol.floor_y, t.seed)
-            pos.append(p)
-            rad.append(r)
+        if initial is None:
+            pos, rad = [], []
+            for t in self.trials:
+                p, r = initial_state(config.with_condition(w_over_d=t.w_over_d).scene, config.protocol.floor_y, t.seed)
+                pos.append(p)
+                rad.append(r)
+        else:
+            pos, rad = list(np.asarray(initial[0], dtype=np.float64)), list(np.asarray(initial[1], dtype=np.float64))
+            if len(pos) != len(self.trials) or any(len(r) != config.scene.n_particles for r in rad):
+                raise ConfigError("initial positions and radii must have shape (trials, particles, 2) and (trials, particles)")
         self.initial_radii = np.stack(rad)  # (T, N) float64 [<R>]
         with wp.ScopedDevice(self.device):
             self.state = BatchState(self.scalar, self.device, np.concatenate(pos), np.concatenate(rad), self.trials, config)
@@ -365,6 +378,32 @@ class Simulation:
             outputs=[st.trial_status, st.trial_running, st.trial_floor, st.trial_time, st.trial_settle_time,
                      st.trial_steps, st.trial_evals, st.trial_remaining],
         )  # fmt: skip
+
+    # -- diagnostics (tests, analysis of states) -----------------------------------------
+    def force_and_diagonal(self) -> tuple[np.ndarray, np.ndarray]:
+        """At the current positions: the velocity-independent force F (P, 2)
+        [F0] (contact + wall + gravity) and the diagonal c R_i^2 + b n_i (P,) of
+        (C + b L), both float64 numpy arrays."""
+        st = self.state
+        with wp.ScopedDevice(self.device):
+            self.rebuild_lists()
+            zero = wp.zeros_like(st.v_last)
+            wp.launch(
+                self.k_solve.cg_begin,
+                dim=st.P,
+                inputs=[self.model, st.x, zero, st.radius, st.alive, st.trial_slot, self.nbr, self.nbr_count,
+                        st.trial_running, st.trial_g, st.trial_exit_half, st.trial_floor],
+                outputs=[self.vbuf[0], self.diag, self.res, self.direction, *self.per_particle],
+            )  # fmt: skip
+            return self.res.numpy().astype(np.float64), self.diag.numpy().astype(np.float64)
+
+    def stage_velocity(self) -> np.ndarray:
+        """The velocities (P, 2) float64 that the configured solver gives at the
+        current positions (lagged: one sweep from the state's last velocities)."""
+        with wp.ScopedDevice(self.device):
+            self.rebuild_lists()
+            (self._exact_stage if self.config.numerics.solver == "exact" else self._lagged_stage)(0)
+            return self.vbuf[0].numpy().astype(np.float64)
 
     # -- the loop -------------------------------------------------------------------
     def run(self, progress: Callable[[np.ndarray, np.ndarray], None] | None = None, max_steps: int | None = None) -> list[TrialResult]:

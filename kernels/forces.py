@@ -13,6 +13,9 @@ from types import SimpleNamespace
 
 import warp as wp
 
+# Forward-only kernels: no adjoints compiled (half the build time).
+wp.set_module_options({"enable_backward": False})
+
 WALL_LINEAR = 0
 """Wall law F0 (1 - d/R_i): the wall is a particle of radius 0 (paper, Eq. 2)."""
 WALL_INVERSE = 1

@@ -12,6 +12,9 @@ from types import SimpleNamespace
 
 import warp as wp
 
+# Forward-only kernels: no adjoints compiled (half the build time).
+wp.set_module_options({"enable_backward": False})
+
 from hopper.kernels.forces import force_functions
 
 # Trial status codes (trial_status array).

@@ -13,6 +13,9 @@ from types import SimpleNamespace
 
 import warp as wp
 
+# Forward-only kernels: no adjoints compiled (half the build time).
+wp.set_module_options({"enable_backward": False})
+
 
 @functools.cache
 def neighbor_kernels(scalar):

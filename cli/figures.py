@@ -1,0 +1,50 @@
+"""`hopper figures FILE... --out DIR`: the paper's simulation figures from archives.
+
+The drawing is done by :func:`hopper.analysis.figures.make_figures`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from hopper.analysis.figures import make_figures
+from hopper.analysis.tables import AnalysisError, analyse
+from hopper.archive import ArchiveError, load_trials
+from hopper.cli.common import console, err_console, fail
+
+FORMATS = ("png", "pdf", "svg")
+
+
+def figures(
+    files: list[Path] = typer.Argument(..., help="Campaign archives (.h5); several make one campaign."),
+    out: Path = typer.Option(..., "--out", "-o", help="Folder for the figures."),
+    paper: bool = typer.Option(False, "--paper", help="Overlay the numbers the paper quotes (cited reference data)."),
+    particles: Optional[int] = typer.Option(None, "--particles", help="Draw only trials with this N0."),
+    formats: str = typer.Option("png,pdf", "--formats", help="Comma-separated: png, pdf, svg."),
+    level: float = typer.Option(0.90, "--level", min=0.5, max=0.999, help="Confidence level of the Gompertz intervals."),
+) -> None:
+    """Draw Figs. 3a-b, 4a-b, 5a-b (per g), 6a-b, 7a-b and 9a of Tao, Wilson & Weeks (2021)."""
+    chosen = tuple(f.strip().lower() for f in formats.split(",") if f.strip())
+    bad = [f for f in chosen if f not in FORMATS]
+    if bad or not chosen:
+        raise fail(f"unknown format(s) {', '.join(bad) or '(none)'}; choose from {', '.join(FORMATS)}")
+    try:
+        analysis = analyse(load_trials(files), n_boot=0, level=level, n_particles=particles)
+        written, skipped = make_figures(analysis, out, paper=paper, formats=chosen)
+    except (ArchiveError, AnalysisError) as exc:
+        raise fail(str(exc)) from None
+    except OSError as exc:
+        raise fail(f"cannot write to {out}: {exc.strerror or exc}") from None
+    for reason in skipped:
+        err_console.print(f"[yellow]skipped[/] {reason}", highlight=False)
+    if not written:
+        raise fail("the data support none of the figures (see above)")
+    names = sorted({p.stem for p in written})
+    console.print(f"wrote {len(names)} figures ({', '.join(chosen)}) to {out}: {', '.join(names)}", highlight=False)
+
+
+def register(app: typer.Typer) -> None:
+    app.command("figures")(figures)

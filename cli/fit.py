@@ -1,0 +1,151 @@
+"""`hopper fit FILE...`: clogging statistics of one campaign (several archives may make one).
+
+The work is done by :func:`hopper.analysis.tables.analyse`; this module loads
+the archives, prints the tables and writes the files.  docs/analysis.md
+describes every quantity.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.table import Table
+
+from hopper.analysis.softness import simulation_delta_over_d, wall_delta_over_d
+from hopper.analysis.tables import HAZARD_WIDTH, Analysis, AnalysisError, analyse, to_json, write_outputs
+from hopper.archive import ArchiveError, load_trials
+from hopper.cli.common import console, fail
+
+
+def _f(v: float, digits: int = 3) -> str:
+    """A number for a table cell: '-' when not available, '∞' when unbounded."""
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "-"
+    if math.isinf(v):
+        return "∞" if v > 0 else "-∞"
+    return f"{v:.{digits}g}"
+
+
+def _pm(v: float, e: float) -> str:
+    return "-" if math.isnan(v) else f"{_f(v)} ± {_f(e, 2)}"
+
+
+def _ci(lo: float, hi: float) -> str:
+    return "-" if math.isnan(lo) else f"[{_f(lo)}, {_f(hi)}]"
+
+
+def _table(title: str, headers: list[str]) -> Table:
+    t = Table(title=title, title_justify="left")
+    for h in headers:
+        t.add_column(h, justify="right")
+    return t
+
+
+def render(a: Analysis, show_hazard: bool, show_experiments: bool) -> None:
+    """Print the analysis as rich tables."""
+    t = _table("conditions (P_clog: Wilson 95% interval; timeouts are not decided)",
+               ["w/d", "g/F0", "N0", "δ/d", "trials", "clogged", "drained", "timeout", "P_clog", "95% CI",
+                "arch size", "arches"])
+    for c in a.conditions:
+        t.add_row(f"{c.w_over_d:g}", f"{c.g:g}", str(c.n_particles), _f(float(simulation_delta_over_d(c.g))),
+                  str(c.trials), str(c.clogged), str(c.drained), str(c.timeout), _f(c.p_clog),
+                  _ci(c.p_low, c.p_high), _pm(c.arch_mean, c.arch_se), str(c.arch_n))
+    console.print(t)
+
+    t = _table("softness δ/d per g (paper's convention 2g/F0; literal wall balance g/(2F0))",
+               ["g/F0", "δ/d = 2g/F0", "δ_wall/d"])
+    for g in sorted({c.g for c in a.conditions}):
+        t.add_row(f"{g:g}", _f(float(simulation_delta_over_d(g))), _f(float(wall_delta_over_d(g))))
+    console.print(t)
+
+    if a.sigmoid_w:
+        t = _table("sigmoid P = 1/(1+exp((w/d - a)/s)) at fixed g (binomial MLE, ± standard error)",
+                   ["g/F0", "N0", "δ/d", "conditions", "centre a (w/d)", "width s (w/d)", "deviance", "note"])
+        for r in a.sigmoid_w:
+            f = r.fit
+            t.add_row(f"{r.fixed:g}", str(r.n_particles), _f(float(simulation_delta_over_d(r.fixed))),
+                      str(r.n_conditions), _pm(f.a, f.a_se) if f else "-", _pm(f.s, f.s_se) if f else "-",
+                      _f(f.deviance) if f else "-", r.reason)
+        console.print(t)
+    if a.sigmoid_g:
+        t = _table("sigmoid P = 1/(1+exp((ln g - ln g_c)/s)) at fixed w/d (binomial MLE, ± standard error)",
+                   ["w/d", "N0", "conditions", "centre g_c", "δ/d at g_c", "width s (ln g)", "deviance", "note"])
+        for r in a.sigmoid_g:
+            f = r.fit
+            t.add_row(f"{r.fixed:g}", str(r.n_particles), str(r.n_conditions), _pm(r.centre, r.centre_se),
+                      _f(float(simulation_delta_over_d(r.centre))), _pm(f.s, f.s_se) if f else "-",
+                      _f(f.deviance) if f else "-", r.reason)
+        console.print(t)
+
+    fits = [r.fit for r in a.gompertz if r.fit is not None]
+    level = f"{round(100 * fits[0].level)}%" if fits else ""
+    t = _table(f"Gompertz fits of n = N0 - N (censored MLE, {level} profile-likelihood intervals; "
+               "KS p-value by parametric bootstrap)",
+               ["w/d", "g/F0", "N0", "clogs", "b", f"b {level}", "h0", f"h0 {level}", "η", f"η {level}",
+                "P_clog model", "KS D", "KS p", "note"])
+    for r in a.gompertz:
+        f = r.fit
+        clogs = next(c.clogged for c in a.conditions if c.key == (r.w_over_d, r.g, r.n_particles))
+        if f is None:
+            t.add_row(f"{r.w_over_d:g}", f"{r.g:g}", str(r.n_particles), str(clogs), *["-"] * 9, r.reason)
+            continue
+        t.add_row(f"{r.w_over_d:g}", f"{r.g:g}", str(r.n_particles), str(clogs), _f(f.b), _ci(*f.b_ci), _f(f.h0),
+                  _ci(*f.h0_ci), _f(f.eta), _ci(*f.eta_ci), _f(f.p_clog), _f(f.ks_d), _f(f.ks_p, 2),
+                  "b at search bound" if f.b_at_bound else "")
+    console.print(t)
+
+    if show_hazard:
+        for key, bins in a.hazard.items():
+            fit = a.gompertz_of(key)
+            t = _table(f"hazard: P(clog in the next {HAZARD_WIDTH} out | none so far), w/d = {key[0]:g}, "
+                       f"g = {key[1]:g}, N0 = {key[2]}", ["N", "at risk", "clogs", "P", "95% CI", "Gompertz"])
+            for b in bins:
+                pred = float(fit.clog_probability_next(b.n_left_start, HAZARD_WIDTH)) if fit else math.nan
+                t.add_row(str(b.n_left_start), _f(b.at_risk), str(b.clogs), _f(b.probability), _ci(b.low, b.high),
+                          _f(pred))
+            console.print(t)
+    if show_experiments:
+        t = _table("experimental softness: Hertz δ/d under the weight m g sin θ (Table I; densities assumed)",
+                   ["particle", "θ (°)", "d (mm)", "E* (kPa)", "ρ (kg/m³)", "δ/d"])
+        for e in a.experiments:
+            t.add_row(e.particle, f"{e.theta_deg:g}", f"{e.d_mm:g}", f"{e.E_star_kPa:g}", f"{e.density_kg_m3:g}",
+                      _f(e.delta_over_d))
+        console.print(t)
+    for note in a.notes:
+        console.print(f"[yellow]note:[/] {note}", highlight=False)
+
+
+def fit(
+    files: list[Path] = typer.Argument(..., help="Campaign archives (.h5); several make one campaign."),
+    out: Optional[Path] = typer.Option(None, "--out", "-o", help="Folder for CSV and LaTeX tables and analysis.json."),
+    as_json: bool = typer.Option(False, "--json", help="Print the results as JSON on stdout instead of tables."),
+    bootstrap: int = typer.Option(500, "--bootstrap", min=0, help="Bootstrap replicates for the KS p-value (0: skip)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the bootstrap."),
+    level: float = typer.Option(0.90, "--level", min=0.5, max=0.999, help="Confidence level of the Gompertz intervals."),
+    particles: Optional[int] = typer.Option(None, "--particles", help="Analyse only trials with this N0."),
+    hazard: bool = typer.Option(False, "--hazard", help="Also print the hazard tables."),
+    experiments: bool = typer.Option(False, "--experiments", help="Also print the experimental softness table."),
+) -> None:
+    """Fit the clogging statistics: P_clog, sigmoids, δ/d, Gompertz, hazard, arch size."""
+    try:
+        analysis = analyse(load_trials(files), n_boot=bootstrap, seed=seed, level=level, n_particles=particles)
+    except (ArchiveError, AnalysisError) as exc:
+        raise fail(str(exc)) from None
+    if as_json:
+        typer.echo(to_json(analysis))
+    else:
+        render(analysis, hazard, experiments)
+    if out is not None:
+        try:
+            written = write_outputs(analysis, out)
+        except OSError as exc:
+            raise fail(f"cannot write to {out}: {exc.strerror or exc}") from None
+        if not as_json:
+            console.print(f"wrote {len(written)} files to {out}", highlight=False)
+
+
+def register(app: typer.Typer) -> None:
+    app.command("fit")(fit)

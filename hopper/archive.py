@@ -1,0 +1,702 @@
+"""The campaign archive: one versioned, self-describing HDF5 file per campaign.
+
+A campaign is a set of trials that share one base configuration (a
+:class:`~hopper.config.SimConfig`); the trials may differ in their condition
+(w/d, g) and seed.  The layout follows H5MD 1.1 where it fits and adds a
+``/hopper`` group with its own schema version; ``docs/archive.md`` documents it
+for readers that only have h5py.
+
+Writing (:func:`append_trials`) is crash-safe: the new version of the file is
+written beside the old one as ``path + ".tmp"``, fsynced and moved over the old one
+with :func:`os.replace`, so a process killed at any moment leaves the old file or
+the new file, never a mixture.  Each append costs O(file size) (the old file is
+copied); campaign files hold no trajectories and stay small.
+
+Reading (:func:`open_archive`) validates the file and loads it into memory; every
+error is an :class:`ArchiveError` with a one-line message.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import getpass
+import json
+import math
+import os
+import shutil
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import h5py
+import numpy as np
+
+from hopper import __version__
+from hopper.config import Numerics, Physics, Protocol, Scene, SimConfig
+from hopper.outcomes import CLOGGED, DRAINED, TIMEOUT, UNSTABLE, TrialResult
+
+SCHEMA_VERSION = (1, 0)
+"""(major, minor) of the layout written here.  Readers refuse another major
+version; a newer minor version only adds to the layout and reads fine."""
+
+H5MD_VERSION = (1, 1)
+
+ARCHIVED_OUTCOMES = (CLOGGED, DRAINED, TIMEOUT)
+"""Outcomes stored as trials; ``unstable`` results are refused."""
+
+# HDF5 >= 1.10 object headers carry checksums, so corrupted metadata is detected
+# too, not only corrupted chunks (fletcher32).  Files need HDF5 >= 1.10 to read.
+_LIBVER = ("v110", "v110")
+
+TRIAL_COLUMNS: dict[str, tuple[str, str]] = {
+    "seed": ("<i8", "seed of the trial's random numbers"),
+    "w_over_d": ("<f8", "exit width w in mean diameters d = 2<R>"),
+    "g": ("<f8", "gravity g/F0"),
+    "n_particles": ("<i4", "N0, particles at the start"),
+    "outcome": ("S8", "'clogged', 'drained' or 'timeout' (ASCII, NUL-padded)"),
+    "n_remaining": ("<i4", "N, particles left in the hopper at the end"),
+    "n_exited": ("<i4", "particles whose centre fell below the exit (finite exit time)"),
+    "n_out": ("<i4", "n = N0 - N, particles that flowed out"),
+    "t_end": ("<f8", "simulated time from opening to the end [b<R>/F0]"),
+    "t_settle": ("<f8", "simulated time of the settling phase [b<R>/F0]"),
+    "steps": ("<i8", "integration steps, settling included"),
+    "force_evals": ("<i8", "velocity evaluations (RK stages)"),
+    "cg_iters": ("<i8", "conjugate-gradient iterations, all stages (0 for lagged)"),
+    "wall_time": ("<f8", "wall-clock seconds of the batch divided by its trials [s]"),
+    "arch_size": ("<i4", "particles in the clogging arch (0: none)"),
+}
+"""Per-trial physical columns of ``/trials``: name -> (dtype, description)."""
+
+INDEX_COLUMNS: dict[str, tuple[str, str]] = {
+    "exit_times_offset": ("<i8", "first row of the trial in /observables/exit_times (n_particles rows)"),
+    "final_offset": ("<i8", "first row of the trial in /particles/final/* (n_remaining rows)"),
+    "arch_offset": ("<i8", "first row of the trial in /particles/arch/ids (arch_size rows)"),
+    "append_index": ("<i4", "which /hopper/appends/<NNNNNN> group wrote the trial"),
+}
+"""Per-trial bookkeeping columns of ``/trials``: name -> (dtype, description)."""
+
+
+@dataclass(frozen=True)
+class _Ragged:
+    """A flat dataset holding a variable number of rows per trial."""
+
+    path: str
+    result_field: str
+    """The TrialResult attribute holding the trial's rows."""
+    dtype: str
+    row_shape: tuple[int, ...]
+    offset_column: str
+    count_column: str
+    unit: str
+    description: str
+
+
+_RAGGED = (
+    _Ragged("observables/exit_times", "exit_times", "<f8", (), "exit_times_offset", "n_particles", "b<R>/F0",
+            "time after opening at which each particle's centre first fell below y = 0, "
+            "in particle-id order; NaN: never"),
+    _Ragged("particles/final/ids", "final_ids", "<i4", (), "final_offset", "n_remaining", "",
+            "ids of the particles left in the hopper at the end"),
+    _Ragged("particles/final/position", "final_positions", "<f8", (2,), "final_offset", "n_remaining", "<R>",
+            "their centres (x, y)"),
+    _Ragged("particles/final/radius", "final_radii", "<f8", (), "final_offset", "n_remaining", "<R>",
+            "their radii"),
+    _Ragged("particles/arch/ids", "arch_ids", "<i4", (), "arch_offset", "arch_size", "",
+            "ids of the clogging arch, lowest first from the left"),
+)
+_RAGGED_BY_PATH = {spec.path: spec for spec in _RAGGED}
+
+_CHUNK_ROWS = 16384  # rows per chunk of the flat ragged datasets
+_MAX_COMPACT = 60000  # links/attributes a group keeps in its object header (see _group)
+_TRIAL_CHUNK_ROWS = 1024  # rows per chunk of the /trials columns
+
+
+class ArchiveError(Exception):
+    """The archive cannot be read or written as asked (one-line message)."""
+
+
+# -- reading ------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class Campaign:
+    """A campaign archive loaded into memory (the file is closed).
+
+    Attributes:
+        path: the file it was read from.
+        schema_version: (major, minor) of the file.
+        config: the campaign's base configuration; ``scene.w_over_d`` and
+            ``physics.g`` are those of the first append, each trial's own condition
+            is in ``trials`` (see :meth:`config_of`).
+        config_json: the configuration exactly as stored.
+        provenance: who/what created the file (the first append's provenance).
+        appends: provenance of every append, in order; ``trials["append_index"]``
+            points into it.
+        creator: H5MD creator, ``{"name": "hopper", "version": ...}``.
+        author: H5MD author name.
+        trials: the per-trial table, one 1-D array of length ``n_trials`` per
+            column (:data:`TRIAL_COLUMNS`, :data:`INDEX_COLUMNS` and any column a
+            newer minor version added); ``outcome`` is decoded to str (``<U8``).
+    """
+
+    path: str
+    schema_version: tuple[int, int]
+    config: SimConfig
+    config_json: str
+    provenance: dict[str, Any]
+    appends: list[dict[str, Any]]
+    creator: dict[str, str]
+    author: str
+    trials: dict[str, np.ndarray] = field(repr=False)
+    ragged: dict[str, np.ndarray] = field(repr=False)
+    """Flat ragged datasets by HDF5 path (e.g. ``observables/exit_times``)."""
+
+    @property
+    def n_trials(self) -> int:
+        return int(len(self.trials["seed"]))
+
+    def _rows(self, k: int, ragged_path: str) -> np.ndarray:
+        k = range(self.n_trials)[k]  # IndexError when out of range; negative k allowed
+        spec = _RAGGED_BY_PATH[ragged_path]
+        start = int(self.trials[spec.offset_column][k])
+        stop = start + int(self.trials[spec.count_column][k])
+        return self.ragged[ragged_path][start:stop].copy()
+
+    def exit_times(self, k: int) -> np.ndarray:
+        """(n_particles,) float64 [b<R>/F0]: exit time of each particle id of trial
+        k after opening; NaN if it never left."""
+        return self._rows(k, "observables/exit_times")
+
+    def final_state(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Particles left in the hopper at the end of trial k: ids (n_remaining,)
+        int32, positions (n_remaining, 2) float64 [<R>], radii (n_remaining,)
+        float64 [<R>]."""
+        return (
+            self._rows(k, "particles/final/ids"),
+            self._rows(k, "particles/final/position"),
+            self._rows(k, "particles/final/radius"),
+        )
+
+    def arch_ids(self, k: int) -> np.ndarray:
+        """(arch_size,) int32: ids of trial k's clogging arch (empty: none)."""
+        return self._rows(k, "particles/arch/ids")
+
+    def config_of(self, k: int) -> SimConfig:
+        """The full configuration trial k ran with (base config at its condition)."""
+        k = range(self.n_trials)[k]
+        return self.config.with_condition(float(self.trials["w_over_d"][k]), float(self.trials["g"][k]))
+
+    def result(self, k: int) -> TrialResult:
+        """Trial k as the engine produced it (``message`` is empty)."""
+        k = range(self.n_trials)[k]
+        t = self.trials
+        ids, positions, radii = self.final_state(k)
+        return TrialResult(
+            seed=int(t["seed"][k]),
+            w_over_d=float(t["w_over_d"][k]),
+            g=float(t["g"][k]),
+            n_particles=int(t["n_particles"][k]),
+            outcome=str(t["outcome"][k]),
+            n_remaining=int(t["n_remaining"][k]),
+            n_exited=int(t["n_exited"][k]),
+            t_end=float(t["t_end"][k]),
+            t_settle=float(t["t_settle"][k]),
+            steps=int(t["steps"][k]),
+            force_evals=int(t["force_evals"][k]),
+            cg_iters=int(t["cg_iters"][k]),
+            wall_time=float(t["wall_time"][k]),
+            exit_times=self.exit_times(k),
+            final_ids=ids,
+            final_positions=positions,
+            final_radii=radii,
+            arch_ids=self.arch_ids(k),
+        )
+
+    def conditions(self) -> list[dict[str, Any]]:
+        """Per-condition counts, sorted by (w/d, g).
+
+        Each entry: ``w_over_d``, ``g``, ``n_trials``, one count per archived
+        outcome (``clogged``, ``drained``, ``timeout``) and ``mean_n_out_clogged``
+        (mean n = N0 - N over the clogged trials; NaN if none clogged).
+        """
+        t = self.trials
+        pairs = sorted(set(zip(t["w_over_d"].tolist(), t["g"].tolist())))
+        rows = []
+        for w, g in pairs:
+            sel = (t["w_over_d"] == w) & (t["g"] == g)
+            outcome = t["outcome"][sel]
+            row: dict[str, Any] = {"w_over_d": w, "g": g, "n_trials": int(sel.sum())}
+            for name in ARCHIVED_OUTCOMES:
+                row[name] = int((outcome == name).sum())
+            n_out_clogged = t["n_out"][sel][outcome == CLOGGED]
+            row["mean_n_out_clogged"] = float(n_out_clogged.mean()) if len(n_out_clogged) else math.nan
+            rows.append(row)
+        return rows
+
+
+def open_archive(path: str | os.PathLike) -> Campaign:
+    """Read and validate a campaign archive.
+
+    Raises ArchiveError for a missing file, a file that is not HDF5, an HDF5 file
+    that is not a hopper archive, an unknown major schema version, a missing
+    required group/dataset/attribute, inconsistent tables, or corrupted data
+    (failed checksums).
+    """
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise ArchiveError(f"no such archive: {path}")
+    try:
+        is_hdf5 = os.path.isfile(path) and h5py.is_hdf5(path)
+    except OSError as exc:
+        raise ArchiveError(f"cannot read {path}: {_one_line(exc)}") from exc
+    if not is_hdf5:
+        raise ArchiveError(f"{path} is not an HDF5 file")
+    try:
+        with h5py.File(path, "r") as f:
+            return _read(f, path)
+    except ArchiveError:
+        raise
+    except (OSError, RuntimeError, KeyError, ValueError) as exc:
+        raise ArchiveError(f"archive {path} is corrupted: {_one_line(exc)}") from exc
+
+
+def load_trials(paths: Sequence[str | os.PathLike]) -> dict[str, np.ndarray]:
+    """Concatenate the per-trial tables (:data:`TRIAL_COLUMNS`) of several archives.
+
+    The archives must share one base configuration, and no (w/d, g, seed) may
+    appear twice (the same trial counted twice would bias every estimate).
+    ``outcome`` is decoded to str.  Raises ArchiveError on an empty list, zero
+    trials in total, mismatched configurations or a repeated trial.
+    """
+    if not paths:
+        raise ArchiveError("no archives given")
+    campaigns = [open_archive(p) for p in paths]
+    first = campaigns[0]
+    for other in campaigns[1:]:
+        diff = _config_difference(first.config, other.config)
+        if diff:
+            raise ArchiveError(
+                f"{first.path} and {other.path} were made with different configurations ({diff}); analyse them separately"
+            )
+    table = {name: np.concatenate([c.trials[name] for c in campaigns]) for name in TRIAL_COLUMNS}
+    if len(table["seed"]) == 0:
+        raise ArchiveError(f"no trials in {', '.join(c.path for c in campaigns)}")
+    seen: dict[tuple[float, float, int], str] = {}
+    for c in campaigns:
+        for key in _trial_keys(c.trials):
+            if key in seen:
+                raise ArchiveError(f"trial {_describe_key(key)} is in both {seen[key]} and {c.path}")
+            seen[key] = c.path
+    return table
+
+
+def _read(f: h5py.File, path: str) -> Campaign:
+    if "hopper" not in f or "schema_version" not in f["hopper"].attrs:
+        raise ArchiveError(f"{path} is an HDF5 file but not a hopper archive (no /hopper group with a schema_version)")
+    hopper = f["hopper"]
+    version = np.asarray(hopper.attrs["schema_version"]).ravel()
+    if version.shape != (2,) or not np.issubdtype(version.dtype, np.integer):
+        raise ArchiveError(f"archive {path} has an invalid schema_version {version.tolist()!r}")
+    major, minor = int(version[0]), int(version[1])
+    if major != SCHEMA_VERSION[0]:
+        raise ArchiveError(
+            f"archive {path} has schema version {major}.{minor}; hopper {__version__} reads only "
+            f"major version {SCHEMA_VERSION[0]} (use a matching hopper release)"
+        )
+    for group in ("h5md", "h5md/creator", "h5md/author", "hopper/provenance", "hopper/appends", "trials"):
+        if not isinstance(f.get(group), h5py.Group):
+            raise ArchiveError(f"archive {path} is missing the required group /{group}")
+    if "config_json" not in hopper.attrs:
+        raise ArchiveError(f"archive {path} is missing the required attribute /hopper config_json")
+    for name in (*TRIAL_COLUMNS, *INDEX_COLUMNS):
+        if not isinstance(f["trials"].get(name), h5py.Dataset):
+            raise ArchiveError(f"archive {path} is missing the required dataset /trials/{name}")
+    for spec in _RAGGED:
+        if not isinstance(f.get(spec.path), h5py.Dataset):
+            raise ArchiveError(f"archive {path} is missing the required dataset /{spec.path}")
+
+    config_json = _attr_to_python(hopper.attrs["config_json"])
+    try:
+        config = _config_from_json(config_json, lenient=minor > SCHEMA_VERSION[1])
+    except (ValueError, TypeError) as exc:  # json.JSONDecodeError and ConfigError are ValueErrors
+        raise ArchiveError(f"archive {path} has an invalid configuration: {_one_line(exc)}") from exc
+
+    trials: dict[str, np.ndarray] = {}
+    for name, ds in f["trials"].items():
+        if isinstance(ds, h5py.Dataset) and ds.ndim == 1:
+            trials[name] = ds[...]
+    lengths = {len(a) for a in trials.values()}
+    if len(lengths) != 1:
+        raise ArchiveError(f"archive {path} is inconsistent: /trials columns differ in length")
+    trials["outcome"] = trials["outcome"].astype("U8")
+
+    ragged = {spec.path: f[spec.path][...] for spec in _RAGGED}
+    for spec in _RAGGED:
+        data = ragged[spec.path]
+        if data.shape[1:] != spec.row_shape:
+            raise ArchiveError(f"archive {path} is inconsistent: /{spec.path} has shape {data.shape}")
+        start, count = trials[spec.offset_column], trials[spec.count_column]
+        if len(start) and (start.min() < 0 or count.min() < 0 or (start + count).max() > len(data)):
+            raise ArchiveError(f"archive {path} is inconsistent: /trials/{spec.offset_column} points past /{spec.path}")
+
+    appends = [_attrs_to_dict(f["hopper/appends"][name].attrs) for name in sorted(f["hopper/appends"])]
+    creator = f["h5md/creator"].attrs
+    return Campaign(
+        path=path,
+        schema_version=(major, minor),
+        config=config,
+        config_json=config_json,
+        provenance=_attrs_to_dict(f["hopper/provenance"].attrs),
+        appends=appends,
+        creator={"name": str(_attr_to_python(creator.get("name", ""))),
+                 "version": str(_attr_to_python(creator.get("version", "")))},
+        author=str(_attr_to_python(f["h5md/author"].attrs.get("name", ""))),
+        trials=trials,
+        ragged=ragged,
+    )
+
+
+def _config_from_json(text: str, lenient: bool) -> SimConfig:
+    """SimConfig from stored JSON; ``lenient`` drops fields this hopper does not know
+    (a newer minor schema may have added some)."""
+    d = json.loads(text)
+    if not isinstance(d, dict):
+        raise ValueError("config_json is not a JSON object")
+    if lenient:
+        sections = {"scene": Scene, "physics": Physics, "numerics": Numerics, "protocol": Protocol}
+        trimmed = {"preset": d["preset"]} if "preset" in d else {}
+        for key, klass in sections.items():
+            if isinstance(d.get(key), dict):
+                names = {f.name for f in fields(klass)}
+                trimmed[key] = {k: v for k, v in d[key].items() if k in names}
+        d = trimmed
+    return SimConfig.from_dict(d)
+
+
+# -- writing ------------------------------------------------------------------
+
+
+def append_trials(
+    path: str | os.PathLike,
+    config: SimConfig,
+    results: Sequence[TrialResult],
+    provenance: dict[str, Any],
+) -> None:
+    """Add finished trials to a campaign archive, creating it if missing.
+
+    Args:
+        path: the campaign file.
+        config: the base configuration the trials ran with; must match the file's
+            (scene.w_over_d and physics.g aside: each result carries its own).
+        results: trials with outcome clogged, drained or timeout; an ``unstable``
+            result is refused, so is a (w/d, g, seed) already in the file or given
+            twice.
+        provenance: str/int/float/bool values (package version, git commit, Warp
+            version, device, precision, creation time, command line, ...); other
+            values are stored as their JSON text.  Recorded for every append in
+            ``/hopper/appends``; the first one also in ``/hopper/provenance``.
+
+    Nothing is written unless every check passes; the write itself is atomic
+    (module docstring).  Appending an empty list to an existing file only checks
+    the configuration.
+    """
+    path = os.fspath(path)
+    results = list(results)
+    _check_results(config, results)
+    with _directory_guard(path) as dir_fd:
+        exists = os.path.exists(path)
+        if exists:
+            campaign = open_archive(path)
+            if campaign.schema_version[1] > SCHEMA_VERSION[1]:
+                raise ArchiveError(
+                    f"archive {path} has schema version {campaign.schema_version[0]}.{campaign.schema_version[1]}, "
+                    f"newer than hopper {__version__} writes ({SCHEMA_VERSION[0]}.{SCHEMA_VERSION[1]}); "
+                    "append with a newer hopper"
+                )
+            diff = _config_difference(campaign.config, config)
+            if diff:
+                raise ArchiveError(f"archive {path} was made with a different configuration ({diff}); use a new file")
+            present = set(_trial_keys(campaign.trials))
+            for r in results:
+                key = _key(r)
+                if key in present:
+                    raise ArchiveError(f"trial {_describe_key(key)} is already in archive {path}")
+            if not results:
+                return
+        tmp = path + ".tmp"
+        try:
+            if exists:
+                shutil.copyfile(path, tmp)
+            with h5py.File(tmp, "r+" if exists else "w", libver=_LIBVER) as f:
+                if not exists:
+                    _create_layout(f, config, provenance)
+                _write_trials(f, results, provenance)
+            _fsync(tmp)
+            os.replace(tmp, path)
+            if dir_fd is not None:
+                os.fsync(dir_fd)
+        except BaseException as exc:
+            with contextlib.suppress(FileNotFoundError):
+                os.remove(tmp)
+            if isinstance(exc, OSError):
+                raise ArchiveError(f"could not write archive {path}: {_one_line(exc)}") from exc
+            raise
+
+
+def _check_results(config: SimConfig, results: list[TrialResult]) -> None:
+    """Refuse results that are not archivable, before anything touches the disk."""
+    n0 = config.scene.n_particles
+    seen = set()
+    for r in results:
+        where = f"trial {_describe_key(_key(r))}"
+        if r.outcome == UNSTABLE:
+            raise ArchiveError(f"{where} is unstable ({r.message or 'no message'}); unstable trials are not archived")
+        if r.outcome not in ARCHIVED_OUTCOMES:
+            raise ArchiveError(f"{where} has unknown outcome {r.outcome!r}; expected one of {', '.join(ARCHIVED_OUTCOMES)}")
+        if r.n_particles != n0:
+            raise ArchiveError(f"{where} has {r.n_particles} particles but the configuration has {n0}")
+        if not 0 <= r.n_remaining <= r.n_particles:
+            raise ArchiveError(f"{where} has n_remaining = {r.n_remaining} outside [0, {r.n_particles}]")
+        expected = {
+            "exit_times": (np.shape(r.exit_times), (r.n_particles,)),
+            "final_ids": (np.shape(r.final_ids), (r.n_remaining,)),
+            "final_positions": (np.shape(r.final_positions), (r.n_remaining, 2)),
+            "final_radii": (np.shape(r.final_radii), (r.n_remaining,)),
+        }
+        for name, (shape, want) in expected.items():
+            if shape != want:
+                raise ArchiveError(f"{where}: {name} has shape {shape}, expected {want}")
+        if np.ndim(r.arch_ids) != 1:
+            raise ArchiveError(f"{where}: arch_ids must be 1-D, got shape {np.shape(r.arch_ids)}")
+        if _key(r) in seen:
+            raise ArchiveError(f"{where} is given twice")
+        seen.add(_key(r))
+
+
+def _create_layout(f: h5py.File, config: SimConfig, provenance: dict[str, Any]) -> None:
+    """Groups, attributes and empty resizable datasets of a new archive."""
+    h5md = _group(f, "h5md")
+    _set_attrs(h5md, {"version": np.array(H5MD_VERSION, dtype="<i4")})
+    _set_attrs(_group(h5md, "author"), {"name": str(provenance.get("author") or _user_name())})
+    _set_attrs(_group(h5md, "creator"), {"name": "hopper", "version": __version__})
+
+    hopper = _group(f, "hopper")
+    flat = _flatten(config.to_dict())
+    _set_attrs(hopper, {
+        "schema_version": np.array(SCHEMA_VERSION, dtype="<i4"),
+        "config_json": config.to_json(),
+        **flat,
+    })
+    _set_attrs(_group(hopper, "provenance"), provenance)
+    _group(hopper, "appends")
+
+    parameters = _group(f, "parameters")
+    for key, value in flat.items():
+        group_name, _, attr = key.rpartition(".")
+        _set_attrs(_group(parameters, group_name) if group_name else parameters, {attr: value})
+
+    trials = _group(f, "trials")
+    for name, (dtype, description) in {**TRIAL_COLUMNS, **INDEX_COLUMNS}.items():
+        ds = _create_resizable(trials, name, dtype, (), _TRIAL_CHUNK_ROWS)
+        _set_attrs(ds, {"description": description})
+    for spec in _RAGGED:
+        parent, _, name = spec.path.rpartition("/")
+        ds = _create_resizable(_group(f, parent), name, spec.dtype, spec.row_shape, _CHUNK_ROWS)
+        _set_attrs(ds, {
+            "description": spec.description,
+            "offset_column": f"/trials/{spec.offset_column}",
+            "count_column": f"/trials/{spec.count_column}",
+            **({"unit": spec.unit} if spec.unit else {}),
+        })
+    for group in ("particles/final", "particles/arch"):  # H5MD: every particles group has a box
+        _set_attrs(_group(f, f"{group}/box"), {
+            "dimension": np.int32(2),
+            "boundary": np.array([b"none", b"none"], dtype="S4"),
+        })
+
+
+def _group(parent: h5py.Group, path: str) -> h5py.Group:
+    """Open or create the group ``path`` (and its parents) below ``parent``.
+
+    New groups keep their links and attributes in the object header, which HDF5
+    >= 1.10 checksums, rather than in unchecksummed heaps, so corrupted metadata
+    is detected on read instead of being read back as wrong values (or making
+    HDF5 loop forever).
+    """
+    group = parent
+    for name in path.split("/"):
+        if name in group:
+            group = group[name]
+            continue
+        gcpl = h5py.h5p.create(h5py.h5p.GROUP_CREATE)
+        gcpl.set_attr_phase_change(_MAX_COMPACT, _MAX_COMPACT - 1)
+        group = h5py.Group(h5py.h5g.create(group.id, name.encode(), gcpl=gcpl))
+    return group
+
+
+def _create_resizable(parent: h5py.Group, name: str, dtype: str, row_shape: tuple[int, ...], chunk_rows: int) -> h5py.Dataset:
+    return parent.create_dataset(
+        name,
+        shape=(0, *row_shape),
+        maxshape=(None, *row_shape),
+        dtype=dtype,
+        chunks=(chunk_rows, *row_shape),
+        compression="gzip",
+        compression_opts=4,
+        shuffle=True,
+        fletcher32=True,
+    )
+
+
+def _write_trials(f: h5py.File, results: list[TrialResult], provenance: dict[str, Any]) -> None:
+    """Append one /hopper/appends entry and the results' rows to every table."""
+    appends = f["hopper/appends"]
+    append_index = len(appends)
+    _set_attrs(_group(appends, f"{append_index:06d}"), {**provenance, "n_trials": np.int64(len(results))})
+
+    offsets = {spec.offset_column: f[spec.path].shape[0] for spec in _RAGGED}
+    columns: dict[str, list] = {name: [] for name in (*TRIAL_COLUMNS, *INDEX_COLUMNS)}
+    for r in results:
+        row = {
+            "seed": r.seed, "w_over_d": r.w_over_d, "g": r.g, "n_particles": r.n_particles,
+            "outcome": r.outcome.encode("ascii"), "n_remaining": r.n_remaining, "n_exited": r.n_exited,
+            "n_out": r.n_out, "t_end": r.t_end, "t_settle": r.t_settle, "steps": r.steps,
+            "force_evals": r.force_evals, "cg_iters": r.cg_iters, "wall_time": r.wall_time,
+            "arch_size": r.arch_size, "append_index": append_index,
+            "exit_times_offset": offsets["exit_times_offset"],
+            "final_offset": offsets["final_offset"],
+            "arch_offset": offsets["arch_offset"],
+        }
+        for name, value in row.items():
+            columns[name].append(value)
+        offsets["exit_times_offset"] += r.n_particles
+        offsets["final_offset"] += r.n_remaining
+        offsets["arch_offset"] += r.arch_size
+    for name, (dtype, _) in {**TRIAL_COLUMNS, **INDEX_COLUMNS}.items():
+        _extend(f["trials"][name], np.asarray(columns[name], dtype=dtype))
+
+    for spec in _RAGGED:
+        parts = [np.asarray(getattr(r, spec.result_field), dtype=spec.dtype).reshape((-1, *spec.row_shape))
+                 for r in results]
+        _extend(f[spec.path], np.concatenate([np.empty((0, *spec.row_shape), spec.dtype), *parts]))
+
+
+def _extend(ds: h5py.Dataset, data: np.ndarray) -> None:
+    if len(data) == 0:
+        return
+    n = ds.shape[0]
+    ds.resize(n + len(data), axis=0)
+    ds[n:] = data
+
+
+@contextlib.contextmanager
+def _directory_guard(path: str) -> Iterator[int | None]:
+    """Hold an exclusive flock on the archive's directory (so two processes
+    appending to one file do not lose each other's trials); yield its descriptor
+    for fsync, or None where directories cannot be opened (Windows).  On
+    filesystems without flock the append runs unlocked."""
+    try:
+        fd = os.open(os.path.dirname(os.path.abspath(path)), os.O_RDONLY)
+    except OSError:
+        yield None
+        return
+    try:
+        try:
+            import fcntl
+
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        except (ImportError, OSError):
+            pass
+        yield fd
+    finally:
+        os.close(fd)  # releases the lock
+
+
+def _fsync(path: str) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+# -- helpers ------------------------------------------------------------------
+
+
+def _key(r: TrialResult) -> tuple[float, float, int]:
+    return (float(r.w_over_d), float(r.g), int(r.seed))
+
+
+def _trial_keys(trials: dict[str, np.ndarray]) -> Iterator[tuple[float, float, int]]:
+    return zip(trials["w_over_d"].tolist(), trials["g"].tolist(), trials["seed"].tolist())
+
+
+def _describe_key(key: tuple[float, float, int]) -> str:
+    w, g, seed = key
+    return f"(w/d={w!r}, g={g!r}, seed={seed})"
+
+
+def _config_difference(stored: SimConfig, given: SimConfig) -> str:
+    """'' if the configurations agree apart from the condition (w/d, g), else the
+    first differing fields, e.g. 'numerics.dt: 0.1 in the archive, 0.05 given'."""
+    a = _flatten(stored.to_dict(), keep_none=True)
+    b = _flatten(given.to_dict(), keep_none=True)
+    diffs = [
+        f"{k}: {a.get(k)!r} in the archive, {b.get(k)!r} given"
+        for k in sorted(set(a) | set(b))
+        if k not in ("scene.w_over_d", "physics.g") and a.get(k) != b.get(k)
+    ]
+    if len(diffs) > 3:
+        diffs = [*diffs[:3], f"and {len(diffs) - 3} more"]
+    return "; ".join(diffs)
+
+
+def _flatten(d: dict[str, Any], prefix: str = "", keep_none: bool = False) -> dict[str, Any]:
+    """{'scene': {'n_particles': 800}} -> {'scene.n_particles': 800}; None values
+    are dropped unless keep_none (HDF5 attributes cannot hold None)."""
+    out: dict[str, Any] = {}
+    for key, value in d.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            out.update(_flatten(value, f"{name}.", keep_none))
+        elif value is not None or keep_none:
+            out[name] = value
+    return out
+
+
+def _set_attrs(obj: h5py.Group | h5py.Dataset, values: dict[str, Any]) -> None:
+    """Write attributes: numbers and arrays as they are, str as fixed-length UTF-8
+    (stored inline in the checksummed object header; variable-length strings
+    would live in the unchecksummed global heap), anything else as its JSON text."""
+    for key, value in values.items():
+        if not isinstance(value, (str, bool, int, float, np.generic, np.ndarray)):
+            value = json.dumps(value, default=str)
+        if isinstance(value, str):
+            encoded = value.encode("utf-8")
+            value = np.array(encoded, dtype=h5py.string_dtype("utf-8", max(1, len(encoded))))
+        obj.attrs[str(key)] = value
+
+
+def _attr_to_python(value: Any) -> Any:
+    if isinstance(value, bytes):
+        return value.decode("utf-8", "replace")
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def _attrs_to_dict(attrs: h5py.AttributeManager) -> dict[str, Any]:
+    return {key: _attr_to_python(attrs[key]) for key in attrs}
+
+
+def _user_name() -> str:
+    try:
+        return getpass.getuser()
+    except (KeyError, OSError):
+        return "unknown"
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__

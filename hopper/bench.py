@@ -1,0 +1,155 @@
+"""Speed benchmarks (`hopper bench speed`).
+
+A measurement starts from a dense pile (every particle touching ~4-6 others, as
+in a settled hopper), runs a warm-up that compiles the kernels and captures the
+step, then times whole steps through the engine's real loop (neighbour-list
+rebuilds and per-chunk bookkeeping included).  The figure of merit is
+particle-steps per second: (trials x particles x steps) / wall seconds.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from hopper.config import SimConfig, preset
+from hopper.engine import Simulation, TrialSpec
+from hopper.scene import HopperGeometry, draw_radii, trial_rng
+
+
+def dense_pile(config: SimConfig, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """(positions (N, 2), radii (N,)) [<R>]: rows at one mean diameter pitch,
+    triangular stacking, filling the hopper from the floor up."""
+    s = config.scene
+    rng = trial_rng(seed)
+    radii = draw_radii(s.n_particles, s.polydispersity, s.clip_sigma, rng)
+    geometry = HopperGeometry.from_scene(s)
+    pos = np.empty((s.n_particles, 2))
+    i, row = 0, 0
+    y = config.protocol.floor_y + 1.0
+    while i < s.n_particles:
+        half = float(geometry.inner_half_width(y, margin=1.0))
+        if half >= 0:
+            k = min(int(half) + 1, s.n_particles - i)
+            xs = np.arange(k) * 2.0 - (k - 1) + 0.5 * (row % 2)
+            pos[i : i + k] = np.column_stack([xs, np.full(k, y)])
+            i += k
+            row += 1
+        y += math.sqrt(3.0)
+    return pos, radii
+
+
+def scaled_scene(config: SimConfig, n_particles: int) -> SimConfig:
+    """The scene with N particles and side walls widened as sqrt(N/800), so the
+    pile keeps its aspect ratio."""
+    X = config.scene.half_width or 30.0
+    return replace(config, scene=replace(config.scene, n_particles=n_particles, half_width=X * math.sqrt(n_particles / 800)))
+
+
+def speed_point(
+    config: SimConfig, device: str, n_particles: int, n_trials: int, steps: int, warmup: int = 20
+) -> dict:
+    """Time `steps` steps of `n_trials` trials of `n_particles` particles."""
+    cfg = scaled_scene(config, n_particles)
+    cfg = replace(cfg, protocol=replace(cfg.protocol, settle_speed=1e-300))  # stay in one phase
+    piles = [dense_pile(cfg, seed) for seed in range(n_trials)]
+    specs = [TrialSpec(cfg.scene.w_over_d, cfg.physics.g, seed) for seed in range(n_trials)]
+    t0 = time.perf_counter()
+    sim = Simulation(cfg, specs, device, initial=(np.stack([p for p, _ in piles]), np.stack([r for _, r in piles])))
+    sim.run(max_steps=warmup)
+    t_setup = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    sim.run(max_steps=steps)
+    wall = time.perf_counter() - t0
+    iters = sim.state.trial_cg_iters.numpy()
+    stages = sim.tableau.stages * (steps + warmup)
+    return {
+        "device": sim.device.alias,
+        "device_name": sim.device.name,
+        "n_particles": n_particles,
+        "trials_per_launch": n_trials,
+        "solver": cfg.numerics.solver,
+        "integrator": cfg.numerics.integrator,
+        "precision": cfg.numerics.precision,
+        "dt": cfg.numerics.dt,
+        "steps": steps,
+        "wall_s": wall,
+        "setup_s": t_setup,
+        "particle_steps_per_s": n_trials * n_particles * steps / wall,
+        "cg_iters_per_stage": float(iters.mean() / stages) if cfg.numerics.solver == "exact" else 0.0,
+    }
+
+
+def speed_suite(
+    device: str,
+    particles: list[int],
+    trials: list[int],
+    solvers: list[str],
+    steps: int,
+    precision: str = "float64",
+    integrator: str = "rk4",
+    progress=None,
+) -> list[dict]:
+    """Every (solver, N, trials) combination; N and trials vary one at a time
+    around the first value of the other list."""
+    base = preset("paper")
+    rows = []
+    combos = []
+    for solver in solvers:
+        combos += [(solver, particles[0], t) for t in trials]
+        combos += [(solver, n, trials[0]) for n in particles[1:]]
+    for solver, n, t in combos:
+        cfg = replace(base, numerics=replace(base.numerics, solver=solver, precision=precision, integrator=integrator))
+        # fewer steps for the largest systems keep the suite's time bounded
+        k = max(5, int(steps * min(1.0, 8e5 / (n * t)))) if device == "cpu" else steps
+        row = speed_point(cfg, device, n, t, k)
+        rows.append(row)
+        if progress is not None:
+            progress(row)
+    return rows
+
+
+def write_report(rows: list[dict], out_dir: Path, commit: str) -> tuple[Path, Path]:
+    """JSON of every measurement and a PNG chart (throughput vs trials and vs N)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    stamp = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+    json_path = out_dir / "bench_speed.json"
+    json_path.write_text(json.dumps({"date": stamp, "commit": commit, "rows": rows}, indent=2))
+    device = rows[0]["device_name"] if rows else "?"
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for solver in sorted({r["solver"] for r in rows}):
+        sel = [r for r in rows if r["solver"] == solver]
+        n0 = min(r["n_particles"] for r in sel)
+        t0 = min(r["trials_per_launch"] for r in sel)
+        by_t = sorted((r["trials_per_launch"], r["particle_steps_per_s"]) for r in sel if r["n_particles"] == n0)
+        by_n = sorted((r["n_particles"], r["particle_steps_per_s"]) for r in sel if r["trials_per_launch"] == t0)
+        if by_t:
+            axes[0].plot(*zip(*by_t), "o-", label=f"{solver}, N = {n0}")
+        if by_n:
+            axes[1].plot(*zip(*by_n), "s-", label=f"{solver}, {t0} trial(s)")
+    axes[0].set_xlabel("trials per launch")
+    axes[1].set_xlabel("particles per trial N")
+    for ax in axes:
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_ylabel("particle-steps per second")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend()
+    prec = rows[0]["precision"] if rows else ""
+    fig.suptitle(f"hopper bench speed: {device}, {prec}, RK4, dense pile ({stamp[:10]}, {commit[:8]})")
+    fig.tight_layout()
+    png_path = out_dir / "bench_speed.png"
+    fig.savefig(png_path, dpi=120)
+    plt.close(fig)
+    return json_path, png_path

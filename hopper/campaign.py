@@ -1,0 +1,154 @@
+"""Orchestration: trials -> batches -> devices/workers -> archive.
+
+This is the one place that decides how trials are grouped and where they run.
+`hopper sim` (and later `hopper sweep`) are thin shells over :func:`run_campaign`.
+
+Seeds: trial k of a condition gets seed = campaign seed + k.  Appending to an
+existing archive continues after the seeds it already holds for that condition,
+so a trial (w/d, g, seed) is never run twice.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as futures
+import datetime as _dt
+import multiprocessing
+import os
+import platform
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+import hopper
+from hopper.config import SimConfig
+from hopper.engine import Simulation, TrialSpec
+from hopper.outcomes import UNSTABLE, TrialResult
+
+
+@dataclass
+class CampaignSummary:
+    """What a run produced: archived trials, failures, cost."""
+
+    results: list[TrialResult] = field(default_factory=list)
+    failures: list[TrialResult] = field(default_factory=list)
+    wall_time: float = 0.0
+    particle_steps: int = 0
+    """Sum over trials of steps x N (each trial's own steps)."""
+
+
+def git_commit() -> str:
+    """The package's git commit (with '+dirty' if the tree has changes), or 'unknown'."""
+    here = Path(__file__).resolve().parent
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5)
+        if commit.returncode != 0:
+            return "unknown"
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here, capture_output=True, text=True, timeout=5)
+        return commit.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def provenance(device: str, precision: str, command_line: str | None = None) -> dict:
+    """Where and how trials were made (DESIGN.md §5)."""
+    import warp as wp
+
+    from hopper.engine import resolve_device
+
+    dev = resolve_device(device)
+    return {
+        "package_version": hopper.__version__,
+        "git_commit": git_commit(),
+        "warp_version": wp.__version__,
+        "numpy_version": np.__version__,
+        "python_version": platform.python_version(),
+        "device": dev.alias,
+        "device_name": dev.name,
+        "precision": precision,
+        "host": platform.node(),
+        "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "command_line": command_line or " ".join(sys.argv),
+    }
+
+
+def next_seeds(existing: dict[str, np.ndarray] | None, w_over_d: float, g: float, base_seed: int, count: int) -> list[int]:
+    """`count` seeds base_seed + k, k = 0, 1, ..., skipping those the archive holds for (w/d, g)."""
+    used: set[int] = set()
+    if existing is not None and len(existing.get("seed", [])):
+        mask = (existing["w_over_d"] == w_over_d) & (existing["g"] == g)
+        used = set(int(s) for s in existing["seed"][mask])
+    seeds, k = [], 0
+    while len(seeds) < count:
+        if base_seed + k not in used:
+            seeds.append(base_seed + k)
+        k += 1
+    return seeds
+
+
+def _run_batch(config_json: str, specs: Sequence[TrialSpec], device: str) -> list[TrialResult]:
+    """Worker entry point (a separate process on the CPU)."""
+    return Simulation(SimConfig.from_json(config_json), specs, device).run()
+
+
+def default_batch_size(device: str, n_trials: int, workers: int) -> int:
+    """CPU: one trial per task, so that workers stay busy and each finished trial
+    is archived at once.  CUDA: every trial in one launch (up to 4096)."""
+    if device.startswith("cuda"):
+        return max(1, min(n_trials, 4096))
+    return 1
+
+
+def run_campaign(
+    config: SimConfig,
+    specs: Sequence[TrialSpec],
+    device: str = "cpu",
+    workers: int = 1,
+    batch_size: int | None = None,
+    archive_path: str | os.PathLike | None = None,
+    provenance_info: dict | None = None,
+    on_trials_done: Callable[[list[TrialResult]], None] | None = None,
+) -> CampaignSummary:
+    """Run trials in batches, archiving each finished batch at once.
+
+    Unstable trials are never archived; they are returned in `failures`.
+    """
+    from hopper.archive import append_trials
+
+    specs = list(specs)
+    batch_size = batch_size or default_batch_size(device, len(specs), workers)
+    batches = [specs[i : i + batch_size] for i in range(0, len(specs), batch_size)]
+    summary = CampaignSummary()
+    t0 = time.perf_counter()
+    prov = provenance_info or provenance(device, config.numerics.precision)
+
+    def finish(results: list[TrialResult]) -> None:
+        good = [r for r in results if r.outcome != UNSTABLE]
+        summary.failures.extend(r for r in results if r.outcome == UNSTABLE)
+        if archive_path is not None and good:
+            append_trials(archive_path, config, good, prov)
+        summary.results.extend(good)
+        summary.particle_steps += sum(r.steps * r.n_particles for r in results)
+        if on_trials_done is not None:
+            on_trials_done(results)
+
+    if workers <= 1 or device.startswith("cuda") or len(batches) == 1:
+        for batch in batches:
+            finish(Simulation(config, batch, device).run())
+    else:
+        ctx = multiprocessing.get_context("spawn")
+        with futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            pending = {pool.submit(_run_batch, config.to_json(), batch, device) for batch in batches}
+            try:
+                for fut in futures.as_completed(pending):
+                    finish(fut.result())
+            except BaseException:
+                for fut in pending:
+                    fut.cancel()
+                raise
+    summary.wall_time = time.perf_counter() - t0
+    return summary

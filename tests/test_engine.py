@@ -1,0 +1,63 @@
+"""Outcomes, reproducibility and batch invariance of whole trials."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from helpers_sim import config
+from hopper.config import ConfigError
+from hopper.engine import Simulation, TrialSpec
+
+G = 0.05
+
+
+def run(cfg, specs):
+    return Simulation(cfg, specs, "cpu").run()
+
+
+@pytest.fixture(scope="module")
+def small():
+    return config(40, solver="lagged", half_width=8.0)
+
+
+def test_wide_exit_drains_narrow_exit_clogs_short_budget_times_out(small):
+    drained, clogged = run(small, [TrialSpec(3.0, G, 1), TrialSpec(0.6, G, 2)])
+    assert drained.outcome == "drained" and drained.n_remaining == 0 and drained.n_exited == 40
+    assert np.isfinite(drained.exit_times).all()
+    assert np.all(np.diff(np.sort(drained.exit_times)) >= 0) and drained.exit_times.max() <= drained.t_end
+    assert clogged.outcome == "clogged" and clogged.n_remaining == 40 - clogged.n_exited > 0
+    assert len(clogged.final_ids) == clogged.n_remaining
+    assert np.all(clogged.final_positions[:, 1] > 0)
+    short = replace(small, protocol=replace(small.protocol, max_time=5.0))
+    (timeout,) = run(short, [TrialSpec(3.0, G, 1)])
+    assert timeout.outcome == "timeout"
+    assert timeout.t_end == pytest.approx(5.0, abs=0.11)
+
+
+def test_same_seed_same_device_is_bit_identical(small):
+    a = run(small, [TrialSpec(1.5, G, 7)])[0]
+    b = run(small, [TrialSpec(1.5, G, 7)])[0]
+    assert a.outcome == b.outcome and a.steps == b.steps
+    np.testing.assert_array_equal(a.exit_times, b.exit_times)
+    np.testing.assert_array_equal(a.final_positions, b.final_positions)
+
+
+@pytest.mark.parametrize("solver", ["lagged", "exact"])
+def test_a_trial_is_the_same_alone_or_in_a_batch(solver):
+    cfg = config(30, solver=solver, half_width=8.0)
+    alone = run(cfg, [TrialSpec(1.5, G, 5)])[0]
+    batch = run(cfg, [TrialSpec(2.5, G, 9), TrialSpec(1.5, G, 5), TrialSpec(0.7, 0.08, 3)])
+    mate = batch[1]
+    assert (alone.outcome, alone.steps, alone.cg_iters) == (mate.outcome, mate.steps, mate.cg_iters)
+    np.testing.assert_array_equal(alone.exit_times, mate.exit_times)
+    np.testing.assert_array_equal(alone.final_positions, mate.final_positions)
+
+
+def test_bad_configuration_is_one_clear_error(small):
+    with pytest.raises(ConfigError, match="w/d"):
+        Simulation(small, [TrialSpec(-1.0, G, 1)])
+    with pytest.raises(ConfigError, match="g must be"):
+        Simulation(small, [TrialSpec(1.0, 0.0, 1)])
+    with pytest.raises(ConfigError, match="device"):
+        Simulation(small, [TrialSpec(1.0, G, 1)], device="tpu")

@@ -1,0 +1,77 @@
+"""Warp kernels against the brute-force NumPy reference, on random polydisperse piles."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+import numpy_reference as ref
+from helpers_sim import config, constructed, random_pile
+
+
+def _reference(cfg, x, r, w_over_d, g, floor=True):
+    s, p = cfg.scene, cfg.physics
+    return ref.velocity_system(
+        x, r, g, w_over_d, s.wall_angle_deg, s.half_width, cfg.protocol.floor_y if floor else None,
+        p.coupling_range, outlet=s.outlet_walls, law=p.wall_law,
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize("preset_name", ["paper", "weeks2017"])
+def test_forces_and_diagonal_match_reference(preset_name):
+    rng = np.random.default_rng(3)
+    cfg = config(120, preset_name=preset_name)
+    piles = [random_pile(rng, 120) for _ in range(3)]
+    sim = constructed(cfg, [p[0] for p in piles], [p[1] for p in piles], w_over_d=1.3, g=0.02)
+    F, diag = sim.force_and_diagonal()
+    for k, (x, r) in enumerate(piles):
+        F_ref, A_ref = _reference(cfg, x, r, 1.3, 0.02)
+        sl = slice(120 * k, 120 * (k + 1))
+        np.testing.assert_allclose(F[sl], F_ref, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(diag[sl], np.diag(A_ref), rtol=0, atol=1e-12)
+
+
+def test_neighbour_lists_are_complete_sorted_and_per_trial():
+    rng = np.random.default_rng(4)
+    cfg = config(100)
+    piles = [random_pile(rng, 100, spread=5.0) for _ in range(2)]
+    sim = constructed(cfg, [p[0] for p in piles], [p[1] for p in piles])
+    sim.max_nbr = 4  # force an overflow and the regrowth path
+    sim.nbr = sim.nbr[:, :4]
+    sim.rebuild_lists()
+    assert sim.max_nbr > 4
+    nbr, count = sim.nbr.numpy(), sim.nbr_count.numpy()
+    for k, (x, _) in enumerate(piles):
+        dist = np.linalg.norm(x[:, None] - x[None], axis=-1)
+        for i in range(100):
+            gi = 100 * k + i
+            got = nbr[gi, : count[gi]]
+            expect = 100 * k + np.flatnonzero((dist[i] < sim.cutoff) & (np.arange(100) != i))
+            np.testing.assert_array_equal(got, expect)  # complete, sorted, same trial only
+
+
+def test_exact_solve_matches_dense_solve():
+    rng = np.random.default_rng(5)
+    cfg = config(150, solver="exact", tol=1e-13)
+    x, r = random_pile(rng, 150)
+    sim = constructed(cfg, x, r, w_over_d=1.1, g=0.03)
+    v = sim.stage_velocity()
+    F, A = _reference(cfg, x, r, 1.1, 0.03)
+    v_ref = np.column_stack([np.linalg.solve(A, F[:, 0]), np.linalg.solve(A, F[:, 1])])
+    np.testing.assert_allclose(v, v_ref, rtol=0, atol=1e-10 * np.abs(v_ref).max())
+    residual = np.linalg.norm(A @ v - F) / np.linalg.norm(F)
+    assert residual < 1e-12
+
+
+def test_lagged_sweep_matches_jacobi_formula():
+    rng = np.random.default_rng(6)
+    cfg = config(150, solver="lagged", preset_name="weeks2017")
+    x, r = random_pile(rng, 150)
+    sim = constructed(cfg, x, r, w_over_d=1.1, g=0.03)
+    v_prev = rng.standard_normal((150, 2)) * 0.01
+    sim.state.v_last.assign(v_prev)
+    v = sim.stage_velocity()
+    F, A = _reference(cfg, x, r, 1.1, 0.03)
+    off = np.diag(np.diag(A)) - A  # b * coupling matrix
+    v_ref = (F + off @ v_prev) / np.diag(A)[:, None]
+    np.testing.assert_allclose(v, v_ref, rtol=0, atol=1e-13)
