@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 from rich.table import Table
 
-from hopper.cli.common import console, fail
+from hopper.cli.common import console, fail, user_errors
 
 bench_app = typer.Typer(help="Benchmarks: particle-steps per second, speed against accuracy.", no_args_is_help=True)
 
@@ -23,6 +23,7 @@ def _int_list(text: str, name: str) -> list[int]:
 
 
 @bench_app.command("speed")
+@user_errors
 def speed(
     device: str = typer.Option("cpu", "--device", "-d", help="cpu, cuda or cuda:k."),
     particles: str = typer.Option("800", "--particles", "-n", help="Comma-separated N values, e.g. 800,8000,80000."),

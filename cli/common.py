@@ -23,3 +23,20 @@ def fail(message: str, code: int = 2) -> "typer.Exit":
 
 def command_line() -> str:
     return " ".join(["hopper", *sys.argv[1:]])
+
+
+def user_errors(command):
+    """Decorate a command so that known errors end it with one line and exit 2."""
+    import functools
+
+    @functools.wraps(command)
+    def wrapper(*args, **kwargs):
+        from hopper.archive import ArchiveError
+        from hopper.config import ConfigError
+
+        try:
+            return command(*args, **kwargs)
+        except (UserError, ConfigError, ArchiveError) as exc:
+            raise fail(str(exc)) from None
+
+    return wrapper

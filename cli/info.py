@@ -39,7 +39,7 @@ def render(campaign: Campaign) -> None:
     cfg = campaign.config
     config = Table(title="configuration", show_header=False, title_justify="left")
     config.add_row("preset", cfg.preset)
-    config.add_row("particles", str(cfg.scene.n_particles))
+    config.add_row("particles, polydispersity", f"{cfg.scene.n_particles}, {cfg.scene.polydispersity}")
     config.add_row("wall angle, half width X", f"{cfg.scene.wall_angle_deg}°, {cfg.scene.half_width}")
     config.add_row("wall law, coupling range", f"{cfg.physics.wall_law}, {cfg.physics.coupling_range}")
     config.add_row(
@@ -49,6 +49,8 @@ def render(campaign: Campaign) -> None:
     )
     config.add_row("precision", cfg.numerics.precision)
     config.add_row("clog criterion", f"max {cfg.protocol.clog_component} / g < {cfg.protocol.clog_speed:g}")
+    max_time = cfg.protocol.max_time
+    config.add_row("time budget after opening", "1e4 / g" if max_time is None else f"{max_time:g}")
     console.print(config)
 
     conditions = Table(title="outcomes per condition", title_justify="left")

@@ -12,7 +12,7 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from hopper.cli.common import UserError, command_line, console, err_console, fail
+from hopper.cli.common import command_line, console, err_console, fail, user_errors
 
 
 def build_config(
@@ -27,6 +27,7 @@ def build_config(
     tol: Optional[float],
     max_time: Optional[float],
     half_width: Optional[float],
+    wall_angle: Optional[float] = None,
 ):
     """A validated SimConfig from a preset and the options given (None: preset's)."""
     from hopper.config import preset, validate
@@ -37,6 +38,8 @@ def build_config(
         scene = replace(scene, n_particles=particles)
     if half_width is not None:
         scene = replace(scene, half_width=half_width)
+    if wall_angle is not None:
+        scene = replace(scene, wall_angle_deg=wall_angle)
     numerics = cfg.numerics
     for name, value in (("dt", dt), ("solver", solver), ("integrator", integrator), ("precision", precision), ("tol", tol)):
         if value is not None:
@@ -71,6 +74,7 @@ def summary_table(results, title: str) -> Table:
     return table
 
 
+@user_errors
 def sim(
     w_over_d: float = typer.Option(1.6, "--w-over-d", "-w", help="Exit width w in mean diameters d = 2<R>."),
     g: float = typer.Option(1e-2, "--g", "-g", help="Gravity g/F0 (paper: 1e-4 to 3e-2)."),
@@ -87,6 +91,7 @@ def sim(
     tol: Optional[float] = typer.Option(None, "--tol", help="Relative residual of the exact solve [1e-8]."),
     max_time: Optional[float] = typer.Option(None, "--max-time", help="Simulated time budget after opening [1e4/g]; past it: timeout."),
     half_width: Optional[float] = typer.Option(None, "--half-width", help="Side walls at x = +-X [<R>] [preset: 30]."),
+    wall_angle: Optional[float] = typer.Option(None, "--wall-angle", help="Slanted walls' angle from the horizontal [degrees] [34]."),
     workers: int = typer.Option(0, "--workers", help="CPU worker processes [0: one per core]."),
     batch: Optional[int] = typer.Option(None, "--batch", help="Trials per launch [CPU: 1, CUDA: all]."),
 ) -> None:
@@ -105,7 +110,7 @@ def sim(
         raise fail(f"--out must end in .h5 or .hdf5, got {out}")
     if not out.parent.exists():
         raise fail(f"the folder of --out does not exist: {out.parent}")
-    cfg = build_config(preset_name, particles, w_over_d, g, dt, solver, integrator, precision, tol, max_time, half_width)
+    cfg = build_config(preset_name, particles, w_over_d, g, dt, solver, integrator, precision, tol, max_time, half_width, wall_angle)
     prov = provenance(device, cfg.numerics.precision, command_line())
     existing = None
     if out.exists():
@@ -126,7 +131,8 @@ def sim(
             bar.advance(task, len(results))
 
         summary = run_campaign(cfg, specs, device, n_workers, batch, out, prov, on_done)
-    console.print(summary_table(summary.results, f"{out}: {len(summary.results)} trials appended"))
+    console.print(summary_table(summary.results, f"{out.name}: this run"))
+    console.print(f"{len(summary.results)} trials appended to {out}")
     rate = summary.particle_steps / max(summary.wall_time, 1e-9)
     console.print(f"{summary.particle_steps:.3g} particle-steps in {summary.wall_time:.1f} s: {rate:.3g} particle-steps/s on {prov['device_name']}")
     if summary.failures:

@@ -45,7 +45,8 @@ ARCHIVED_OUTCOMES = (CLOGGED, DRAINED, TIMEOUT)
 """Outcomes stored as trials; ``unstable`` results are refused."""
 
 # HDF5 >= 1.10 object headers carry checksums, so corrupted metadata is detected
-# too, not only corrupted chunks (fletcher32).  Files need HDF5 >= 1.10 to read.
+# too, not only corrupted chunks (fletcher32); see also _group and _set_attrs.
+# Files need HDF5 >= 1.10 to read.
 _LIBVER = ("v110", "v110")
 
 TRIAL_COLUMNS: dict[str, tuple[str, str]] = {
@@ -433,14 +434,15 @@ def append_trials(
                 _write_trials(f, results, provenance)
             _fsync(tmp)
             os.replace(tmp, path)
-            if dir_fd is not None:
-                os.fsync(dir_fd)
         except BaseException as exc:
             with contextlib.suppress(FileNotFoundError):
                 os.remove(tmp)
             if isinstance(exc, OSError):
                 raise ArchiveError(f"could not write archive {path}: {_one_line(exc)}") from exc
             raise
+        if dir_fd is not None:
+            with contextlib.suppress(OSError):  # makes the rename durable; not every filesystem can
+                os.fsync(dir_fd)
 
 
 def _check_results(config: SimConfig, results: list[TrialResult]) -> None:
@@ -453,6 +455,8 @@ def _check_results(config: SimConfig, results: list[TrialResult]) -> None:
             raise ArchiveError(f"{where} is unstable ({r.message or 'no message'}); unstable trials are not archived")
         if r.outcome not in ARCHIVED_OUTCOMES:
             raise ArchiveError(f"{where} has unknown outcome {r.outcome!r}; expected one of {', '.join(ARCHIVED_OUTCOMES)}")
+        if not -(2**63) <= int(r.seed) < 2**63:
+            raise ArchiveError(f"{where}: seed does not fit in int64")
         if r.n_particles != n0:
             raise ArchiveError(f"{where} has {r.n_particles} particles but the configuration has {n0}")
         if not 0 <= r.n_remaining <= r.n_particles:

@@ -1,0 +1,138 @@
+"""GPU session suite: CPU-vs-CUDA agreement, determinism and batch invariance on
+CUDA, and the speed benchmark.  Run on the GPU machine:
+
+    python scripts/gpu_suite.py OUT_DIR [--quick]
+
+Writes OUT_DIR/gpu_suite.json (and the bench report) incrementally, so a run cut
+short still leaves what it measured.
+"""
+
+import json
+import sys
+import time
+import traceback
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+out = Path(sys.argv[1])
+quick = "--quick" in sys.argv
+out.mkdir(parents=True, exist_ok=True)
+report: dict = {"sections": {}}
+
+
+def save():
+    (out / "gpu_suite.json").write_text(json.dumps(report, indent=2, default=str))
+
+
+def section(name):
+    def wrap(fn):
+        t0 = time.perf_counter()
+        try:
+            report["sections"][name] = {"result": fn(), "ok": True}
+        except Exception:
+            report["sections"][name] = {"ok": False, "error": traceback.format_exc()}
+        report["sections"][name]["seconds"] = time.perf_counter() - t0
+        print(name, json.dumps(report["sections"][name], default=str)[:2000], flush=True)
+        save()
+        return fn
+
+    return wrap
+
+
+import warp as wp  # noqa: E402
+
+from hopper.bench import speed_suite, write_report  # noqa: E402
+from hopper.config import preset  # noqa: E402
+from hopper.engine import Simulation, TrialSpec  # noqa: E402
+
+wp.init()
+report["device"] = wp.get_device("cuda").name
+report["warp"] = wp.__version__
+
+
+def cfg_for(n, solver, half_width=12.0, **protocol):
+    c = preset("paper")
+    return replace(c, scene=replace(c.scene, n_particles=n, half_width=half_width),
+                   numerics=replace(c.numerics, solver=solver), protocol=replace(c.protocol, **protocol))
+
+
+def pile(rng, n):
+    r = np.clip(1.0 + 0.1 * rng.standard_normal(n), 0.7, 1.3)
+    x = np.column_stack([rng.uniform(-8, 8, n), rng.uniform(-1.5, 14, n)])
+    return x, r
+
+
+@section("cpu_vs_cuda_forces_and_velocity")
+def _():
+    rng = np.random.default_rng(1)
+    piles = [pile(rng, 300) for _ in range(3)]
+    init = (np.stack([p[0] for p in piles]), np.stack([p[1] for p in piles]))
+    res = {}
+    for solver in ("exact", "lagged"):
+        cfg = cfg_for(300, solver)
+        specs = [TrialSpec(1.3, 0.02, k) for k in range(3)]
+        out_ = {}
+        for dev in ("cpu", "cuda"):
+            s = Simulation(cfg, specs, dev, initial=init)
+            F, diag = s.force_and_diagonal()
+            v = s.stage_velocity()
+            out_[dev] = (F, diag, v)
+        res[solver] = {
+            "max_abs_force_diff": float(np.abs(out_["cpu"][0] - out_["cuda"][0]).max()),
+            "max_abs_diag_diff": float(np.abs(out_["cpu"][1] - out_["cuda"][1]).max()),
+            "max_abs_velocity_diff": float(np.abs(out_["cpu"][2] - out_["cuda"][2]).max()),
+            "max_abs_velocity": float(np.abs(out_["cpu"][2]).max()),
+        }
+    return res
+
+
+@section("cpu_vs_cuda_short_trajectory")
+def _():
+    res = {}
+    for solver in ("exact", "lagged"):
+        cfg = cfg_for(200, solver)
+        specs = [TrialSpec(1.4, 0.05, 3)]
+        pos = {}
+        for dev in ("cpu", "cuda"):
+            s = Simulation(cfg, specs, dev)
+            s.run(max_steps=2000)
+            pos[dev] = s.state.x.numpy()
+        res[solver] = {"steps": 2000, "max_abs_position_diff": float(np.abs(pos["cpu"] - pos["cuda"]).max())}
+    return res
+
+
+@section("cuda_determinism_and_batch_invariance")
+def _():
+    res = {}
+    for solver in ("exact", "lagged"):
+        cfg = cfg_for(60, solver, half_width=8.0)
+        alone = Simulation(cfg, [TrialSpec(1.5, 0.05, 5)], "cuda").run()[0]
+        again = Simulation(cfg, [TrialSpec(1.5, 0.05, 5)], "cuda").run()[0]
+        batch = Simulation(cfg, [TrialSpec(2.5, 0.05, 9), TrialSpec(1.5, 0.05, 5), TrialSpec(0.7, 0.08, 3)], "cuda").run()[1]
+        cpu = Simulation(cfg, [TrialSpec(1.5, 0.05, 5)], "cpu").run()[0]
+        res[solver] = {
+            "outcome": [alone.outcome, again.outcome, batch.outcome, cpu.outcome],
+            "steps": [alone.steps, again.steps, batch.steps, cpu.steps],
+            "run_to_run_identical": bool(np.array_equal(alone.final_positions, again.final_positions)
+                                         and np.array_equal(alone.exit_times, again.exit_times, equal_nan=True)),
+            "batch_identical": bool(np.array_equal(alone.final_positions, batch.final_positions)
+                                    and np.array_equal(alone.exit_times, batch.exit_times, equal_nan=True)),
+            "cpu_same_outcome": alone.outcome == cpu.outcome,
+            "n_remaining_cuda_cpu": [alone.n_remaining, cpu.n_remaining],
+        }
+    return res
+
+
+@section("bench_speed")
+def _():
+    trials = [1, 16, 128, 1024] if quick else [1, 16, 128, 1024, 4096]
+    particles = [800, 8000] if quick else [800, 8000, 80000]
+    rows = speed_suite("cuda", particles, trials, ["lagged", "exact"], 100 if quick else 200,
+                       progress=lambda r: print(json.dumps(r), flush=True))
+    write_report(rows, out, report.get("commit", "unknown"))
+    return rows
+
+
+save()

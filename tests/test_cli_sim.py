@@ -1,0 +1,82 @@
+"""`hopper sim` / `hopper info` / `hopper bench` through Typer's CliRunner, on tiny scenes."""
+
+import json
+
+import pytest
+from typer.testing import CliRunner
+
+from hopper.archive import open_archive
+from hopper.cli.app import app
+
+runner = CliRunner()
+TINY = ["--particles", "30", "--g", "0.05", "--half-width", "8", "--solver", "lagged", "--workers", "1"]
+
+
+def test_sim_writes_an_archive_that_info_reads_and_appends(tmp_path):
+    out = tmp_path / "c.h5"
+    r = runner.invoke(app, ["sim", *TINY, "--w-over-d", "0.6", "--trials", "2", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    assert "2 trials appended" in r.output
+    camp = open_archive(out)
+    assert camp.n_trials == 2
+    assert list(camp.trials["seed"]) == [0, 1]
+    assert set(camp.trials["outcome"].astype(str)) <= {"clogged", "drained", "timeout"}
+    assert camp.provenance["device"] == "cpu"
+    # appending continues after the seeds already there
+    r = runner.invoke(app, ["sim", *TINY, "--w-over-d", "0.6", "--trials", "1", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    assert sorted(open_archive(out).trials["seed"]) == [0, 1, 2]
+    r = runner.invoke(app, ["info", str(out)])
+    assert r.exit_code == 0, r.output
+    assert "0.6" in r.output
+
+
+def test_sim_refuses_an_archive_of_another_configuration(tmp_path):
+    out = tmp_path / "c.h5"
+    assert runner.invoke(app, ["sim", *TINY, "--w-over-d", "0.6", "--out", str(out)]).exit_code == 0
+    before = out.read_bytes()
+    r = runner.invoke(app, ["sim", *TINY, "--dt", "0.05", "--w-over-d", "0.6", "--out", str(out)])
+    assert r.exit_code != 0
+    assert out.read_bytes() == before
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--particles", "0"], "particles"),
+        (["--particles", "-5"], "particles"),
+        (["--w-over-d", "0"], "w/d"),
+        (["--w-over-d", "-1"], "w/d"),
+        (["--dt", "0"], "dt"),
+        (["--g", "-0.01"], "g must"),
+        (["--wall-angle", "95"], "angle"),
+        (["--wall-angle", "0"], "angle"),
+        (["--preset", "nope"], "preset"),
+        (["--device", "tpu"], "device"),
+        (["--solver", "magic"], "solver"),
+        (["--trials", "0"], "trials"),
+        (["--out", "x.txt"], ".h5"),
+    ],
+)
+def test_bad_input_is_one_line_nonzero_and_no_file(tmp_path, monkeypatch, args, message):
+    monkeypatch.chdir(tmp_path)
+    base = {"--out": str(tmp_path / "bad.h5")}
+    given = dict(zip(args[::2], args[1::2]))
+    argv = ["sim", "--particles", "30", "--half-width", "8", "--workers", "1"]
+    merged = {**{"--particles": "30"}, **base, **given}
+    argv = ["sim", "--half-width", "8", "--workers", "1"] + [x for kv in merged.items() for x in kv]
+    r = runner.invoke(app, argv)
+    assert r.exit_code != 0
+    assert "Traceback" not in r.output
+    err = [line for line in r.output.strip().splitlines() if line.strip()]
+    assert len(err) == 1 and message in err[0], r.output
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_bench_speed_prints_particle_steps_and_writes_json(tmp_path):
+    r = runner.invoke(app, ["bench", "speed", "--particles", "100", "--solvers", "lagged", "--steps", "20", "--out", str(tmp_path)])
+    assert r.exit_code == 0, r.output
+    assert "particle-steps/s" in r.output
+    rows = json.loads((tmp_path / "bench_speed.json").read_text())["rows"]
+    assert rows[0]["n_particles"] == 100 and rows[0]["particle_steps_per_s"] > 0
+    assert (tmp_path / "bench_speed.png").stat().st_size > 0
