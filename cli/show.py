@@ -19,7 +19,7 @@ def show(
     file: Path = typer.Argument(..., help="Campaign archive (.h5)."),
     trial: int = typer.Option(..., "--trial", "-k", help="Trial index, 0 to n_trials - 1 (see hopper info)."),
     out: Path | None = typer.Option(
-        None, "--out", "-o", help="Output file; default FILESTEM_trialK.png (and .pdf), or .gif with --movie."
+        None, "--out", "-o", help="Output PNG (a PDF is written beside it); default FILESTEM_trialK.png here."
     ),
     movie: bool = typer.Option(False, "--movie", help="Animate the trial's stored frames to GIF/MP4 instead."),
     forces: bool = typer.Option(True, "--forces/--no-forces", help="Draw contact forces as lines."),

@@ -73,7 +73,10 @@ class Numerics:
 
     dt: float = 0.1
     integrator: str = "rk4"
-    """'euler' (1 stage), 'heun' (RK2, 2 stages), 'rk4' (the paper's)."""
+    """'euler' (1 stage), 'heun' (RK2, 2 stages), 'rk4' (the paper's), or
+    'implicit': linearly implicit Euler, (C + bL + dt K) dx = dt F, one force
+    evaluation and one SPD solve per step, stable for large dt (first order; the
+    velocity solve is implied, so `solver` does not apply)."""
     solver: str = "exact"
     """'exact': (C + bL) v = F by conjugate gradients to `tol` (the paper's model);
     'lagged': one Jacobi sweep with neighbours' velocities from the previous stage
@@ -156,7 +159,7 @@ class SimConfig:
         return replace(self, scene=scene, physics=physics)
 
 
-INTEGRATORS = ("euler", "heun", "rk4")
+INTEGRATORS = ("euler", "heun", "rk4", "implicit")
 SOLVERS = ("exact", "lagged")
 PRECISIONS = ("float64", "float32")
 WALL_LAWS = ("linear", "inverse")

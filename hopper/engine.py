@@ -37,7 +37,8 @@ from hopper.kernels.integrate import (
 from hopper.kernels.neighbors import neighbor_kernels
 from hopper.kernels.solve import REDUCE_TILE, solve_kernels
 from hopper.outcomes import TrialResult
-from hopper.scene import initial_state
+from hopper.arch import find_arch
+from hopper.scene import HopperGeometry, initial_state
 
 wp.config.log_level = wp.LOG_WARNING  # no banner or module-load lines on the CLI
 
@@ -219,6 +220,7 @@ class Simulation:
         self.res = wp.zeros(P, dtype=vec2)
         self.direction = wp.zeros(P, dtype=vec2)
         self.a_dir = wp.zeros(P, dtype=vec2)
+        self.dx = wp.zeros(P, dtype=vec2)  # implicit step's displacement
         self.per_particle = [wp.zeros(P, dtype=S) for _ in range(2)]
         self.trial_res2 = wp.zeros(T, dtype=S)
         self.trial_force2 = wp.zeros(T, dtype=S)
@@ -284,19 +286,18 @@ class Simulation:
             self.k_solve.sum_per_trial, dim=[st.T], inputs=[values.reshape((st.T, st.N)), st.N, out], block_dim=REDUCE_TILE
         )
 
-    def _exact_stage(self, s: int) -> None:
+    def _conjugate_gradients(self, matvec, iterate) -> None:
+        """Per-trial CG on a system set up by a *_begin kernel (residual, direction,
+        per-particle |r|^2 in per_particle[0] and |rhs|^2 in per_particle[1]).
+
+        matvec(): launches A p -> a_dir, p . A p -> per_particle[1].  Each trial
+        iterates until |r| <= tol |rhs| or max_cg_iter; trials stop independently
+        (batch invariance), and the loop runs while any trial is active, as a
+        conditional node inside a captured graph."""
         st, k, S = self.state, self.k_solve, self.scalar
         num = self.config.numerics
-        x_in, v_in, x_out, v_out = self._stage_buffers(s)
         res2, other = self.per_particle
         tol2 = S(num.tol**2)
-        wp.launch(
-            k.cg_begin,
-            dim=st.P,
-            inputs=[self.model, x_in, v_in, st.radius, st.alive, st.trial_slot, self.nbr, self.nbr_count,
-                    st.trial_running, st.trial_g, st.trial_exit_half, st.trial_floor],
-            outputs=[v_out, self.diag, self.res, self.direction, res2, other],
-        )  # fmt: skip
         self._sum_per_trial(res2, self.trial_res2)
         self._sum_per_trial(other, self.trial_force2)
         self.any_active.zero_()
@@ -305,19 +306,13 @@ class Simulation:
                   outputs=[self.cg_active, self.any_active])  # fmt: skip
 
         def iteration():
-            wp.launch(
-                k.cg_matvec,
-                dim=st.P,
-                inputs=[self.model, x_in, st.radius, st.alive, st.trial_slot, self.nbr, self.nbr_count,
-                        self.cg_active, self.diag, self.direction],
-                outputs=[self.a_dir, other],
-            )  # fmt: skip
+            matvec()
             self._sum_per_trial(other, self.trial_p_a_p)
             wp.launch(
                 k.cg_step,
                 dim=st.P,
                 inputs=[st.alive, st.trial_slot, self.cg_active, self.trial_res2, self.trial_p_a_p, self.direction, self.a_dir],
-                outputs=[v_out, self.res, res2],
+                outputs=[iterate, self.res, res2],
             )
             self._sum_per_trial(res2, self.trial_new_res2)
             self.any_active.zero_()
@@ -336,11 +331,61 @@ class Simulation:
             )
 
         wp.capture_while(self.any_active, iteration)
+
+    def _topology(self):
+        st = self.state
+        return [st.radius, st.alive, st.trial_slot, self.nbr, self.nbr_count]
+
+    def _exact_stage(self, s: int) -> None:
+        st, k, S = self.state, self.k_solve, self.scalar
+        x_in, v_in, x_out, v_out = self._stage_buffers(s)
+        wp.launch(
+            k.cg_begin,
+            dim=st.P,
+            inputs=[self.model, x_in, v_in, *self._topology(), st.trial_running, st.trial_g, st.trial_exit_half, st.trial_floor],
+            outputs=[v_out, self.diag, self.res, self.direction, *self.per_particle],
+        )  # fmt: skip
+        self._conjugate_gradients(
+            lambda: wp.launch(
+                k.cg_matvec,
+                dim=st.P,
+                inputs=[self.model, x_in, *self._topology(), self.cg_active, self.diag, self.direction],
+                outputs=[self.a_dir, self.per_particle[1]],
+            ),
+            v_out,
+        )
         wp.launch(
             k.exact_advance,
             dim=st.P,
-            inputs=[st.alive, st.trial_slot, st.trial_running, v_out, st.x, S(num.dt), *self._stage_coefficients(s)],
+            inputs=[st.alive, st.trial_slot, st.trial_running, v_out, st.x, S(self.config.numerics.dt), *self._stage_coefficients(s)],
             outputs=[self.ksum, x_out],
+        )
+
+    def _implicit_step(self) -> None:
+        """Linearly implicit Euler: (C + bL + dt K) dx = dt F(x0), x1 = x0 + dx."""
+        st, k, S = self.state, self.k_solve, self.scalar
+        dt = S(self.config.numerics.dt)
+        trial_terms = [st.trial_g, st.trial_exit_half, st.trial_floor]
+        wp.launch(
+            k.implicit_begin,
+            dim=st.P,
+            inputs=[self.model, st.x, st.v_step, *self._topology(), st.trial_running, *trial_terms, dt],
+            outputs=[self.dx, self.diag, self.res, self.direction, *self.per_particle],
+        )  # fmt: skip
+        self._conjugate_gradients(
+            lambda: wp.launch(
+                k.implicit_matvec,
+                dim=st.P,
+                inputs=[self.model, st.x, *self._topology(), self.cg_active, *trial_terms, dt, self.direction],
+                outputs=[self.a_dir, self.per_particle[1]],
+            ),
+            self.dx,
+        )
+        wp.launch(
+            k.implicit_finish,
+            dim=st.P,
+            inputs=[st.alive, st.trial_slot, st.trial_running, self.dx, st.x, dt],
+            outputs=[self.xbuf[0], self.vbuf[0], self.ksum],
         )
 
     def launch_step(self) -> None:
@@ -357,15 +402,18 @@ class Simulation:
         """Advance every running trial by one step of dt."""
         st, S = self.state, self.scalar
         num, pr = self.config.numerics, self.config.protocol
-        stage = self._exact_stage if num.solver == "exact" else self._lagged_stage
-        for s in range(self.tableau.stages):
-            stage(s)
+        if self.tableau.name == "implicit":
+            self._implicit_step()
+        else:
+            stage = self._exact_stage if num.solver == "exact" else self._lagged_stage
+            for s in range(self.tableau.stages):
+                stage(s)
         last = self.tableau.stages - 1
         wp.launch(
             self.k_int.finalize_step,
             dim=st.P,
             inputs=[self.xbuf[last % 2], self.vbuf[last % 2], self.ksum, st.radius, st.trial_slot, st.trial_status,
-                    st.trial_running, st.trial_time, st.trial_g, self.x_ref, S(num.dt), S((0.5 * num.skin) ** 2),
+                    st.trial_running, st.trial_time, st.trial_g, self.x_ref, S(num.dt), S(0.5 * num.skin),
                     S(pr.removal_y), CLOG_VY if pr.clog_component == "vy" else CLOG_SPEED],
             outputs=[st.x, st.v_last, st.v_step, st.alive, st.exited, st.exit_time, self.trial_vmax, self.trial_vymax,
                      self.trial_in_hopper, self.trial_unstable, self.chunk_vmax, self.stale],
@@ -476,6 +524,11 @@ class Simulation:
                 )
             elif cg_fail[k]:
                 message = f"conjugate gradients hit max_cg_iter in {int(cg_fail[k])} stages"
+            positions, radii = x[k, keep].copy(), self.initial_radii[k, keep].copy()
+            arch = np.zeros(0, dtype=np.int32)
+            if outcome == "clogged":
+                scene = self.config.with_condition(w_over_d=spec.w_over_d).scene
+                arch = find_arch(positions, radii, keep, HopperGeometry.from_scene(scene))
             out.append(
                 TrialResult(
                     seed=spec.seed,
@@ -493,8 +546,9 @@ class Simulation:
                     wall_time=self.wall_time / len(self.trials),
                     exit_times=exit_time[k].copy(),
                     final_ids=keep,
-                    final_positions=x[k, keep].copy(),
-                    final_radii=self.initial_radii[k, keep].copy(),
+                    final_positions=positions,
+                    final_radii=radii,
+                    arch_ids=arch,
                     message=message,
                 )
             )

@@ -67,35 +67,90 @@ def force_functions(scalar):
         return F0 * (scalar(1.0) - dist / radius)
 
     @wp.func
-    def slanted_wall_force(x: vec2, radius: scalar, corner: vec2, along: vec2, normal: vec2, m: Model) -> vec2:
+    def wall_stiffness(dist: scalar, radius: scalar, F0: scalar, law: int) -> scalar:
+        """-d(push)/d(dist): F0 / R_i (linear law) or F0 / d^2 (inverse law, d >= 0.01);
+        zero when d >= R_i.  Used by the implicit integrator's Jacobian."""
+        if dist >= radius:
+            return scalar(0.0)
+        if law == WALL_INVERSE:
+            d = wp.max(dist, scalar(0.01))
+            return F0 / (d * d)
+        return F0 / radius
+
+    @wp.func
+    def plane_terms(dist: scalar, normal: vec2, radius: scalar, u: vec2, m: Model):
+        """One wall met along `normal` at distance `dist`: its force, and its
+        stiffness applied to a displacement u, k (u . n) n."""
+        force = normal * wall_magnitude(dist, radius, m.F0, m.wall_law)
+        k = wall_stiffness(dist, radius, m.F0, m.wall_law)
+        return force, normal * (k * wp.dot(u, normal))
+
+    @wp.func
+    def slanted_wall_terms(x: vec2, radius: scalar, corner: vec2, along: vec2, normal: vec2, u: vec2, m: Model):
         """A slanted wall: the half-line from the exit corner `corner` in direction
         `along`, inward normal `normal`.  Where the foot of the perpendicular falls
         beyond the corner, the corner acts as a point wall (radius 0)."""
         q = x - corner
-        t = wp.dot(q, along)
-        if t > scalar(0.0):
-            return normal * wall_magnitude(wp.dot(q, normal), radius, m.F0, m.wall_law)
+        if wp.dot(q, along) > scalar(0.0):
+            return plane_terms(wp.dot(q, normal), normal, radius, u, m)
         dist = wp.length(q)
         if dist > scalar(0.0) and dist < radius:
-            return q * (wall_magnitude(dist, radius, m.F0, m.wall_law) / dist)
-        return vec2(scalar(0.0), scalar(0.0))
+            return plane_terms(dist, q / dist, radius, u, m)
+        zero = vec2(scalar(0.0), scalar(0.0))
+        return zero, zero
+
+    @wp.func
+    def wall_terms(x: vec2, radius: scalar, exit_half: scalar, floor_on: int, u: vec2, m: Model):
+        """All walls on a particle centred at x: both slanted walls and their exit
+        corners, the side walls, the exit channel and the temporary floor.
+        Returns (force, K_wall u) with K_wall the walls' stiffness (normal part)."""
+        zero = scalar(0.0)
+        ex = vec2(scalar(1.0), zero)
+        ey = vec2(zero, scalar(1.0))
+        f, ku = slanted_wall_terms(x, radius, vec2(-exit_half, zero), vec2(-m.cos_a, m.sin_a), vec2(m.sin_a, m.cos_a), u, m)
+        f2, ku2 = slanted_wall_terms(x, radius, vec2(exit_half, zero), vec2(m.cos_a, m.sin_a), vec2(-m.sin_a, m.cos_a), u, m)
+        f += f2
+        ku += ku2
+        if m.half_width > zero:
+            f2, ku2 = plane_terms(x[0] + m.half_width, ex, radius, u, m)
+            f += f2
+            ku += ku2
+            f2, ku2 = plane_terms(m.half_width - x[0], -ex, radius, u, m)
+            f += f2
+            ku += ku2
+        if m.outlet != 0 and x[1] < zero:
+            f2, ku2 = plane_terms(x[0] + exit_half, ex, radius, u, m)
+            f += f2
+            ku += ku2
+            f2, ku2 = plane_terms(exit_half - x[0], -ex, radius, u, m)
+            f += f2
+            ku += ku2
+        if floor_on != 0:
+            f2, ku2 = plane_terms(x[1] - m.floor_y, ey, radius, u, m)
+            f += f2
+            ku += ku2
+        return f, ku
 
     @wp.func
     def wall_force(x: vec2, radius: scalar, exit_half: scalar, floor_on: int, m: Model) -> vec2:
-        """Sum of all wall forces on a particle centred at x: both slanted walls and
-        their exit corners, the side walls, the exit channel and the temporary floor."""
-        zero = scalar(0.0)
-        f = slanted_wall_force(x, radius, vec2(-exit_half, zero), vec2(-m.cos_a, m.sin_a), vec2(m.sin_a, m.cos_a), m)
-        f += slanted_wall_force(x, radius, vec2(exit_half, zero), vec2(m.cos_a, m.sin_a), vec2(-m.sin_a, m.cos_a), m)
-        if m.half_width > zero:
-            f += vec2(wall_magnitude(x[0] + m.half_width, radius, m.F0, m.wall_law), zero)
-            f -= vec2(wall_magnitude(m.half_width - x[0], radius, m.F0, m.wall_law), zero)
-        if m.outlet != 0 and x[1] < zero:
-            f += vec2(wall_magnitude(x[0] + exit_half, radius, m.F0, m.wall_law), zero)
-            f -= vec2(wall_magnitude(exit_half - x[0], radius, m.F0, m.wall_law), zero)
-        if floor_on != 0:
-            f += vec2(zero, wall_magnitude(x[1] - m.floor_y, radius, m.F0, m.wall_law))
+        """Sum of all wall forces on a particle centred at x (see wall_terms)."""
+        f, ku = wall_terms(x, radius, exit_half, floor_on, vec2(scalar(0.0), scalar(0.0)), m)
         return f
+
+    @wp.func
+    def contact_stiffness(xi: vec2, xj: vec2, ri: scalar, rj: scalar, u: vec2, m: Model) -> vec2:
+        """Radial stiffness of an overlapping pair applied to the relative
+        displacement u = u_i - u_j: (F0 / (R_i + R_j)) (u . r_hat) r_hat, with
+        F0 / (R_i + R_j) = -d|F_contact|/d|r_ij|.  The tangential part of the
+        contact Hessian, -F0 (1/r - 1/(R_i+R_j)) (I - r_hat r_hat), is left out: it
+        is small (it scales with the overlap) and would make the matrix indefinite."""
+        d = xi - xj
+        r = wp.length(d)
+        s = ri + rj
+        if r < s and r > scalar(0.0):
+            n = d / r
+            return n * ((m.F0 / s) * wp.dot(u, n))
+        return vec2(scalar(0.0), scalar(0.0))
 
     @wp.func
     def body_force(radius: scalar, g: scalar, m: Model) -> vec2:
@@ -123,6 +178,8 @@ def force_functions(scalar):
         contact_force=contact_force,
         wall_magnitude=wall_magnitude,
         wall_force=wall_force,
+        wall_terms=wall_terms,
+        contact_stiffness=contact_stiffness,
         body_force=body_force,
         drag_coefficient=drag_coefficient,
         coupled=coupled,

@@ -51,6 +51,8 @@ TABLEAUX = {
     "euler": Tableau("euler", (0.0,), (1.0,), 1),
     "heun": Tableau("heun", (0.0, 1.0), (0.5, 0.5), 2),
     "rk4": Tableau("rk4", (0.0, 0.5, 0.5, 1.0), (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0), 4),
+    # linearly implicit Euler: one force evaluation a step; solved, not staged
+    "implicit": Tableau("implicit", (0.0,), (1.0,), 1),
 }
 
 
@@ -71,7 +73,7 @@ def integrate_kernels(scalar):
         trial_g: wp.array(dtype=scalar),
         x_ref: wp.array(dtype=vec2),  # positions when the lists were built
         dt: scalar,
-        skin_half2: scalar,  # (skin / 2)^2: lists stale beyond this displacement
+        skin_half: scalar,  # skin / 2: lists stale beyond this displacement [<R>]
         removal_y: scalar,
         clog_component: int,
         x: wp.array(dtype=vec2),  # out: committed positions
@@ -97,8 +99,10 @@ def integrate_kernels(scalar):
         v_last[i] = v_stage[i]
         v_step[i] = ve
         speed = wp.length(ve)
-        # NaN fails every comparison: this also catches non-finite values.
-        if not (speed * dt < scalar(0.5) * radius[i]):
+        # A step longer than half a radius or half the skin is a blow-up or a step
+        # no neighbour list can follow.  NaN fails every comparison: this also
+        # catches non-finite values.
+        if not (speed * dt < wp.min(scalar(0.5) * radius[i], skin_half)):
             wp.atomic_max(trial_unstable, t, 1)
         if not (wp.abs(p[0]) + wp.abs(p[1]) < scalar(1.0e7)):
             wp.atomic_max(trial_unstable, t, 1)
@@ -120,7 +124,7 @@ def integrate_kernels(scalar):
             alive[i] = 0
         wp.atomic_max(chunk_vmax, 0, speed)
         d = p - x_ref[i]
-        if wp.dot(d, d) > skin_half2:
+        if wp.dot(d, d) > skin_half * skin_half:
             stale[0] = 1
 
     @wp.kernel

@@ -68,3 +68,45 @@ def velocity_system(x, r, g, exit_half, angle_deg, half_width=None, floor_y=None
     np.fill_diagonal(L, coupled.sum(1))
     A = np.diag(c * r**2) + b * L
     return F, A
+
+
+def implicit_matrix(x, r, g, exit_half, angle_deg, dt, half_width=None, floor_y=None, coupling_range=1.0):
+    """F (n, 2) and the dense (2n, 2n) matrix (C + bL) x I2 + dt K of linearly
+    implicit Euler, K = radial contact stiffness F0/(Ri+Rj) n n^T per overlapping
+    pair plus the walls' normal stiffness F0/R_i n n^T (linear wall law)."""
+    F, A = velocity_system(x, r, g, exit_half, angle_deg, half_width, floor_y, coupling_range)
+    n = len(r)
+    M = np.kron(A, np.eye(2))
+    a = math.radians(angle_deg)
+
+    def add_wall(i, normal, dist):
+        if dist < r[i]:
+            M[2 * i : 2 * i + 2, 2 * i : 2 * i + 2] += dt * (1.0 / r[i]) * np.outer(normal, normal)
+
+    for i in range(n):
+        for j in range(n):
+            if i == j:
+                continue
+            d = x[i] - x[j]
+            dist = np.linalg.norm(d)
+            s = r[i] + r[j]
+            if dist < s:
+                nn = np.outer(d / dist, d / dist) / s
+                M[2 * i : 2 * i + 2, 2 * i : 2 * i + 2] += dt * nn
+                M[2 * i : 2 * i + 2, 2 * j : 2 * j + 2] -= dt * nn
+        p = x[i]
+        for sign in (-1.0, 1.0):
+            corner = np.array([sign * exit_half, 0.0])
+            along = np.array([sign * math.cos(a), math.sin(a)])
+            normal = np.array([-sign * math.sin(a), math.cos(a)])
+            q = p - corner
+            if q @ along > 0:
+                add_wall(i, normal, q @ normal)
+            elif 0 < np.linalg.norm(q) < r[i]:
+                add_wall(i, q / np.linalg.norm(q), np.linalg.norm(q))
+        if half_width is not None:
+            add_wall(i, np.array([1.0, 0.0]), p[0] + half_width)
+            add_wall(i, np.array([-1.0, 0.0]), half_width - p[0])
+        if floor_y is not None:
+            add_wall(i, np.array([0.0, 1.0]), p[1] - floor_y)
+    return F, M

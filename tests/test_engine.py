@@ -61,3 +61,18 @@ def test_bad_configuration_is_one_clear_error(small):
         Simulation(small, [TrialSpec(1.0, 0.0, 1)])
     with pytest.raises(ConfigError, match="device"):
         Simulation(small, [TrialSpec(1.0, G, 1)], device="tpu")
+
+
+def test_clogged_trials_carry_a_valid_arch(small):
+    from hopper.arch import arch_problems
+    from hopper.scene import HopperGeometry
+
+    results = run(small, [TrialSpec(0.6, G, 2), TrialSpec(1.2, G, 4), TrialSpec(1.4, 0.02, 6)])
+    clogged = [r for r in results if r.outcome == "clogged"]
+    assert clogged
+    for r in clogged:
+        assert r.arch_size >= 1
+        rows = np.searchsorted(r.final_ids, r.arch_ids)
+        geometry = HopperGeometry.from_scene(small.with_condition(w_over_d=r.w_over_d).scene)
+        assert arch_problems(r.final_positions, r.final_radii, geometry, rows) == []
+    assert clogged[0].arch_size == 1  # w/d = 0.6 < d_min: one particle plugs the exit
