@@ -20,7 +20,7 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
-COMMAND_MODULES = ("sim", "info", "fit", "figures", "show", "bench")
+COMMAND_MODULES = ("sim", "sweep", "verify", "info", "fit", "figures", "show", "bench")
 
 for _name in COMMAND_MODULES:
     importlib.import_module(f"hopper.cli.{_name}").register(app)

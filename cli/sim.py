@@ -52,7 +52,7 @@ def summary_table(results, title: str) -> Table:
     from hopper.analysis.stats import wilson_interval
 
     table = Table(title=title)
-    for col in ("w/d", "g", "trials", "clogged", "drained", "timeout", "P_clog (95% CI)", "mean n at clog", "wall s/trial"):
+    for col in ("w/d", "g", "trials", "clog", "drain", "timeout", "P_clog [95% CI]", "<n> at clog", "s/trial"):
         table.add_column(col, justify="right")
     by_condition: dict = {}
     for r in results:
@@ -63,7 +63,7 @@ def summary_table(results, title: str) -> Table:
         decided = clogs + outcomes.count("drained")
         if decided:
             lo, hi = wilson_interval(clogs, decided)
-            p = f"{clogs / decided:.2f} ({lo:.2f}-{hi:.2f})"
+            p = f"{clogs / decided:.2f} [{lo:.2f}, {hi:.2f}]"
         else:
             p = "-"
         n_clog = [r.n_out for r in rs if r.outcome == "clogged"]

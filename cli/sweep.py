@@ -1,0 +1,196 @@
+"""`hopper sweep`: a grid of conditions x trials, crash-safe, resumable, on many workers."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from types import SimpleNamespace
+from typing import List, Optional
+
+import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from hopper.cli.common import command_line, console, err_console, fail, user_errors
+
+LIST_HELP = "'a,b,c', a range 'start:stop:num' or 'start:stop:num:log'"
+
+
+def spec_from_options(
+    config_file: Optional[Path],
+    options: dict[str, Optional[str]],
+    set_values: List[str],
+    **sweep_options,
+):
+    """The SweepSpec of a TOML file (if any) with the options given overriding it."""
+    from hopper.sweep import CLI_FIELDS, FIELD_KINDS, GRID_FIELDS, SweepError, build_spec, parse_values, spec_from_toml
+
+    given = spec_from_toml(config_file) if config_file is not None else {"settings": {}}
+    settings = dict(given.get("settings", {}))
+    for name, value in sweep_options.items():
+        if value is not None:
+            given[name] = value
+    for name in ("w_over_d", "g"):
+        text = options.pop(name)
+        if text is not None:
+            given[name] = parse_values(text, "float", f"--{name.replace('_', '-')}")
+    text = options.pop("preset")
+    if text is not None:
+        given["preset"] = parse_values(text, "str", "--preset")
+    for name, text in options.items():
+        if text is not None:
+            key = CLI_FIELDS[name]
+            settings[key] = parse_values(text, FIELD_KINDS[key], f"--{name.replace('_', '-')}")
+    for item in set_values:
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep:
+            raise SweepError(f"--set expects section.field=VALUES, got {item!r}")
+        if key in GRID_FIELDS:
+            raise SweepError(f"--set {key}: the grid is given by --{GRID_FIELDS[key].replace('_', '-')}")
+        if key not in FIELD_KINDS:
+            raise SweepError(f"--set: unknown configuration field {key!r}; known: {', '.join(k for k in FIELD_KINDS if k not in GRID_FIELDS)}")
+        settings[key] = parse_values(text, FIELD_KINDS[key], f"--set {key}")
+    given["settings"] = settings
+    return build_spec(**given)
+
+
+def _plan_table(spec, outcomes) -> Table:
+    table = Table(title=f"sweep: {spec.trials} trials per condition, campaign seed {spec.seed}", title_justify="left")
+    for col in ("archive", "axes", "conditions", "planned", "done", "to run"):
+        table.add_column(col, justify="left" if col in ("archive", "axes") else "right")
+    for o in outcomes:
+        axes = ", ".join(f"{k}={v}" for k, v in o.plan.axis_values.items()) or "-"
+        table.add_row(str(o.plan.path), axes, str(len(o.plan.conditions)), str(o.planned), str(o.present_before), str(o.planned - o.present_before))
+    return table
+
+
+def _archive_rows(outcome, spec):
+    """Rows of the archive's planned trials, in the shape summary_table reads."""
+    from hopper.archive import open_archive
+
+    trials = open_archive(outcome.plan.path).trials
+    planned = set(outcome.plan.planned(spec.seed, spec.trials))
+    rows = []
+    for k, key in enumerate(zip(trials["w_over_d"].tolist(), trials["g"].tolist(), trials["seed"].tolist())):
+        if key in planned:
+            rows.append(SimpleNamespace(w_over_d=key[0], g=key[1], outcome=str(trials["outcome"][k]),
+                                        n_out=int(trials["n_out"][k]), wall_time=float(trials["wall_time"][k])))
+    return rows
+
+
+def sweep_errors(command):
+    """Turn a SweepError into a UserError (one line, exit 2)."""
+    import functools
+
+    @functools.wraps(command)
+    def wrapper(*args, **kwargs):
+        from hopper.cli.common import UserError
+        from hopper.sweep import SweepError
+
+        try:
+            return command(*args, **kwargs)
+        except SweepError as exc:
+            raise UserError(str(exc)) from None
+
+    return wrapper
+
+
+@user_errors
+@sweep_errors
+def sweep(
+    config_file: Optional[Path] = typer.Option(None, "--config", "-c", help="TOML sweep file (see docs/campaigns.md); options given here override it."),
+    w_over_d: Optional[str] = typer.Option(None, "--w-over-d", "-w", help=f"Exit widths w/d: {LIST_HELP} [1.6]."),
+    g: Optional[str] = typer.Option(None, "--g", "-g", help=f"Gravities g/F0: {LIST_HELP} [0.01]."),
+    trials: Optional[int] = typer.Option(None, "--trials", "-t", help="Trials per condition [1]."),
+    seed: Optional[int] = typer.Option(None, "--seed", help="Campaign seed; each trial's seed derives from it and its condition (docs/campaigns.md) [0]."),
+    out: Optional[str] = typer.Option(None, "--out", "-o", help="Campaign archive [sweep.h5]; with archive axes one file per value, e.g. sweep_N800.h5."),
+    resume: bool = typer.Option(False, "--resume", help="Continue the sweep in --out: merge leftover shards, run only the missing trials."),
+    dry_run: bool = typer.Option(False, "--dry-run", help="Print the plan (archives, trials done and to run) and exit."),
+    preset_name: Optional[str] = typer.Option(None, "--preset", help="paper or weeks2017 [paper]; several: one archive each."),
+    particles: Optional[str] = typer.Option(None, "--particles", "-n", help="Particles per trial [preset: 800]; several: one archive each."),
+    dt: Optional[str] = typer.Option(None, "--dt", help="Time step [b<R>/F0] [preset: 0.1]; several: one archive each."),
+    solver: Optional[str] = typer.Option(None, "--solver", help="exact or lagged; several: one archive each."),
+    integrator: Optional[str] = typer.Option(None, "--integrator", help="Integrator [preset: rk4]; several: one archive each."),
+    precision: Optional[str] = typer.Option(None, "--precision", help="float64 or float32 [float64]; several: one archive each."),
+    tol: Optional[str] = typer.Option(None, "--tol", help="Relative residual of the exact solve [1e-8]."),
+    max_time: Optional[str] = typer.Option(None, "--max-time", help="Simulated time budget after opening [1e4/g]; past it: timeout."),
+    half_width: Optional[str] = typer.Option(None, "--half-width", help="Side walls at x = +-X [<R>] [preset: 30]; 'none': no side walls."),
+    wall_angle: Optional[str] = typer.Option(None, "--wall-angle", help="Slanted walls' angle from the horizontal [degrees] [34]."),
+    set_values: Optional[List[str]] = typer.Option(None, "--set", help="Any configuration field: section.field=VALUES, e.g. protocol.clog_speed=1e-9 (repeatable)."),
+    device: str = typer.Option("cpu", "--device", "-d", help="cpu, cuda, cuda:k, or auto (each worker its GPU if it has one, else cpu)."),
+    workers: int = typer.Option(0, "--workers", help="Worker processes (processes executor, Dask LocalCluster) [0: one per core]."),
+    batch: Optional[int] = typer.Option(None, "--batch", help="Seeds per task [cpu: 1, cuda: a condition's missing trials up to 4096, auto: 64]."),
+    executor: str = typer.Option("auto", "--executor", help="auto, inline, processes or dask [auto: dask with --scheduler, else inline for one worker or CUDA, else processes]."),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Address of a Dask scheduler (tcp://host:8786): run the tasks on its workers."),
+    shard_dir: Optional[Path] = typer.Option(None, "--shard-dir", help="Where workers write shards [beside the archive]; must be shared by the client and every worker."),
+) -> None:
+    """Sweep a grid of w/d x g (and other axes) with TRIALS trials per point; crash-safe and resumable."""
+    from hopper.sweep import plan_campaigns, run_sweep, survey
+
+    if trials is not None and trials < 1:
+        raise fail(f"--trials must be a positive integer, got {trials}")
+    if seed is not None and seed < 0:
+        raise fail(f"--seed must be a non-negative integer, got {seed}")
+    if workers < 0:
+        raise fail(f"--workers must be >= 0, got {workers}")
+    if batch is not None and batch < 1:
+        raise fail(f"--batch must be a positive integer, got {batch}")
+    if config_file is not None and not config_file.is_file():
+        raise fail(f"no such sweep file: {config_file}")
+    if shard_dir is not None and not shard_dir.is_dir():
+        raise fail(f"--shard-dir {shard_dir} is not a folder")
+    options = {
+        "w_over_d": w_over_d, "g": g, "preset": preset_name, "particles": particles, "dt": dt, "solver": solver,
+        "integrator": integrator, "precision": precision, "tol": tol, "max_time": max_time,
+        "half_width": half_width, "wall_angle": wall_angle,
+    }  # fmt: skip
+    spec = spec_from_options(config_file, options, set_values or [], out=out, seed=seed, trials=trials)
+    n_workers = workers or os.cpu_count() or 1
+
+    if dry_run:
+        plan_campaigns(spec)
+        console.print(_plan_table(spec, survey(spec, shard_dir)))
+        return
+
+    columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+    with Progress(*columns, console=err_console, transient=False) as bar:
+        state = {}
+
+        def on_start(outcomes):
+            total = sum(o.planned - o.present_before for o in outcomes)
+            state["task"] = bar.add_task(f"sweep {Path(spec.out).name}", total=total)
+
+        def on_report(report):
+            bar.advance(state["task"], len(report.trials) + len(report.failures))
+
+        summary = run_sweep(
+            spec, device=device, workers=n_workers, batch=batch, executor=executor, scheduler=scheduler,
+            shard_root=shard_dir, resume=resume, command_line=command_line(), on_start=on_start, on_report=on_report,
+        )  # fmt: skip
+
+    from hopper.cli.sim import summary_table
+
+    for o in summary.campaigns:
+        console.print(summary_table(_archive_rows(o, spec), f"{o.plan.path.name}: this sweep's trials"))
+        note = f"; {o.extra} other trials in the file" if o.extra else ""
+        console.print(f"{o.plan.path}: {o.present_after} of {o.planned} planned trials ({o.ran} run now{note})", highlight=False)
+        for bad in o.bad_shards:
+            err_console.print(f"[bold yellow]warning:[/] unreadable shard set aside, its trials will rerun: {bad}", highlight=False)
+    sim = max(summary.sim_seconds, 1e-9)
+    console.print(
+        f"{summary.particle_steps:.3g} particle-steps, {summary.sim_seconds:.1f} s of simulation on {summary.executor}; "
+        f"archive writes {summary.shard_seconds + summary.merge_seconds:.2f} s "
+        f"({100 * (summary.shard_seconds + summary.merge_seconds) / sim:.1f}% of it; {summary.merges} merges); wall {summary.wall_time:.1f} s",
+        highlight=False,
+    )
+    if summary.failures:
+        for r in summary.failures:
+            err_console.print(f"[bold red]error:[/] trial seed {r.seed} (w/d={r.w_over_d:g}, g={r.g:g}) was not archived: {r.message}", highlight=False)
+        raise typer.Exit(1)
+    if not summary.complete:
+        raise fail("the sweep is incomplete; run it again with --resume", code=1)
+
+
+def register(app: typer.Typer) -> None:
+    app.command("sweep")(sweep)

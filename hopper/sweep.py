@@ -1,0 +1,1107 @@
+"""Sweeps: grids of conditions, reproducible seeds, crash-safe execution, resume, Dask.
+
+A sweep runs ``trials`` trials at every point of a grid over w/d x g, with every
+other field of the configuration fixed or itself a grid axis.  ``docs/campaigns.md``
+is the user's guide; the decisions are:
+
+Archives.  One archive holds one base configuration (``append_trials`` refuses
+another), so the w/d x g grid lives inside an archive and every other axis (N,
+preset, solver, dt, ...) produces one archive per value combination, named
+``STEM_N800_solver-lagged.h5`` after the axes that have more than one value.
+
+Seeds (:func:`trial_seed`).  Trial k of condition (w/d, g) gets
+``condition_base_seed(campaign_seed, w/d, g) + k``, the base being 61 bits of a
+SHA-256 of the campaign seed and the condition's exact values.  So a trial's seed
+depends only on (campaign seed, w/d, g, k): not on the grid's other points or
+order, nor on N, preset or solver (archives of one sweep that differ only in a
+model axis are compared on the same seeds), and the trials of different conditions
+are independent (base + k per condition would give trial k of every condition the
+same radii).  The derivation is recorded in every append's provenance
+(``seed_derivation``, ``sweep_campaign_seed``).
+
+Crash safety.  Workers write each finished trial at once to a *shard*, a small
+archive of their own in ``ARCHIVE.shards/`` (atomic: ``append_trials`` writes a
+temporary file and renames it).  The client merges shards into the campaign
+archive (one atomic ``append_trials`` per worker provenance, dropping any trial
+the campaign already holds) and deletes them afterwards; merges are spaced so
+that they take at most ~1/``merge_factor`` of the time.  A sweep killed at any
+moment leaves the campaign archive as of its last merge plus whole shards;
+``resume`` first merges the leftover shards, then runs only the (condition, seed)
+pairs still missing.  Deduplication at the merge makes a trial that was run twice
+(a Dask retry, an orphaned worker) harmless.  A lock file in the shard folder
+keeps two sweeps from writing one archive.
+
+Execution (:func:`run_sweep`).  Tasks are (condition, seed batch).  ``inline``
+runs them in this process, ``processes`` in one spawned worker process per core
+(Warp's CPU kernels are single-threaded), ``dask`` on a Dask cluster: the one at
+``scheduler`` or a LocalCluster of ``workers`` single-threaded processes.  A CPU
+worker runs a task one trial at a time (each archived at once); a CUDA worker
+runs its whole batch in one launch.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import itertools
+import json
+import math
+import multiprocessing
+import os
+import re
+import time
+import typing
+import uuid
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hopper.config import ConfigError, Numerics, Physics, Protocol, Scene, SimConfig, preset, validate
+
+# -- errors -------------------------------------------------------------------
+
+
+class SweepError(ValueError):
+    """A sweep cannot run as asked (one-line message for the CLI)."""
+
+
+# -- seeds --------------------------------------------------------------------
+
+SEED_DERIVATION = (
+    "sha256-v1: seed(k) = (int.from_bytes(sha256(f'hopper-sweep:{campaign_seed}:{w_over_d!r}:{g!r}'"
+    ".encode()).digest()[:8], 'big') >> 3) + k, k = 0, 1, ... trials-1 per condition"
+)
+"""The seed derivation, as recorded in the provenance key ``seed_derivation``."""
+
+MAX_CAMPAIGN_SEED = 2**63 - 1
+MAX_TRIALS = 10_000_000
+"""Per condition; with bases below 2**61 every seed fits in int64."""
+MAX_AXIS_VALUES = 10_000
+MAX_PLANNED = 100_000_000
+
+
+def condition_base_seed(campaign_seed: int, w_over_d: float, g: float) -> int:
+    """Seed of trial 0 of condition (w/d, g): 61 bits of SHA-256 (see SEED_DERIVATION)."""
+    key = f"hopper-sweep:{int(campaign_seed)}:{float(w_over_d)!r}:{float(g)!r}".encode()
+    return int.from_bytes(hashlib.sha256(key).digest()[:8], "big") >> 3
+
+
+def trial_seed(campaign_seed: int, w_over_d: float, g: float, k: int) -> int:
+    """Seed of trial k (k = 0, 1, ...) of condition (w/d, g) in a sweep."""
+    return condition_base_seed(campaign_seed, w_over_d, g) + int(k)
+
+
+def condition_seeds(campaign_seed: int, w_over_d: float, g: float, trials: int) -> list[int]:
+    base = condition_base_seed(campaign_seed, w_over_d, g)
+    return [base + k for k in range(trials)]
+
+
+# -- configuration fields -------------------------------------------------------
+
+SECTIONS: dict[str, type] = {"scene": Scene, "physics": Physics, "numerics": Numerics, "protocol": Protocol}
+GRID_FIELDS = {"scene.w_over_d": "w_over_d", "physics.g": "g"}
+"""Fields that are the archive's grid: set at the top level, not in their section."""
+
+
+@dataclass(frozen=True)
+class FieldKind:
+    """How one configuration field's value is parsed: 'int', 'float', 'str' or 'bool'."""
+
+    key: str
+    kind: str
+    optional: bool = False
+    """None allowed (written 'none')."""
+
+
+def _field_kinds() -> dict[str, FieldKind]:
+    kinds: dict[str, FieldKind] = {}
+    for section, klass in SECTIONS.items():
+        hints = typing.get_type_hints(klass)
+        for f in fields(klass):
+            hint = hints[f.name]
+            args = [a for a in typing.get_args(hint) if a is not type(None)]
+            optional = type(None) in typing.get_args(hint)
+            base = args[0] if optional and len(args) == 1 else hint
+            kind = {int: "int", float: "float", str: "str", bool: "bool"}.get(base)
+            if kind is None:  # a field type this parser does not know: not settable
+                continue
+            kinds[f"{section}.{f.name}"] = FieldKind(f"{section}.{f.name}", kind, optional)
+    return kinds
+
+
+FIELD_KINDS = _field_kinds()
+
+CLI_FIELDS = {
+    "particles": "scene.n_particles",
+    "half_width": "scene.half_width",
+    "wall_angle": "scene.wall_angle_deg",
+    "dt": "numerics.dt",
+    "solver": "numerics.solver",
+    "integrator": "numerics.integrator",
+    "precision": "numerics.precision",
+    "tol": "numerics.tol",
+    "max_time": "protocol.max_time",
+}
+"""`hopper sweep` option (python name) -> configuration field."""
+
+AXIS_LABELS = {"scene.n_particles": "N"}
+"""Short labels in archive names (others: the field name and a dash)."""
+
+
+# -- parsing values -------------------------------------------------------------
+
+_RANGE = re.compile(r"^\s*([^:]+):([^:]+):([^:]+)(?::(log|lin))?\s*$")
+
+
+def _describe(kind: FieldKind | str) -> str:
+    k = kind.kind if isinstance(kind, FieldKind) else kind
+    text = {"int": "an integer", "float": "a finite number", "str": "a string", "bool": "true or false"}[k]
+    if isinstance(kind, FieldKind) and kind.optional:
+        text += " or 'none'"
+    return text
+
+
+def _tidy(x: float) -> float:
+    """Round a computed grid value to 12 significant digits (0.6 rather than
+    0.6000000000000001), so that grid values look and compare as typed."""
+    return float(f"{x:.12g}")
+
+
+def _range_values(start: float, stop: float, num: Any, log: bool, where: str) -> list[float]:
+    if not isinstance(num, int) or isinstance(num, bool):
+        raise SweepError(f"{where}: the number of values of a range must be an integer, got {num!r}")
+    if num < 2 or num > MAX_AXIS_VALUES:
+        raise SweepError(f"{where}: a range needs 2 to {MAX_AXIS_VALUES} values, got {num}; give a single value as itself")
+    for name, v in (("start", start), ("stop", stop)):
+        if not math.isfinite(v):
+            raise SweepError(f"{where}: range {name} must be a finite number, got {v!r}")
+    if log:
+        if start <= 0 or stop <= 0:
+            raise SweepError(f"{where}: a log range needs positive start and stop, got {start!r} and {stop!r}")
+        values = np.geomspace(start, stop, num)
+    else:
+        values = np.linspace(start, stop, num)
+    out = [_tidy(v) for v in values]
+    out[0], out[-1] = float(start), float(stop)
+    return out
+
+
+def _scalar_from_text(text: str, kind: FieldKind | str, where: str) -> Any:
+    k = kind.kind if isinstance(kind, FieldKind) else kind
+    t = text.strip()
+    if isinstance(kind, FieldKind) and kind.optional and t.lower() == "none":
+        return None
+    try:
+        if k == "int":
+            if not re.fullmatch(r"[+-]?\d+", t):
+                raise ValueError
+            return int(t)
+        if k == "float":
+            v = float(t)
+            if not math.isfinite(v):
+                raise ValueError
+            return v
+        if k == "bool":
+            lowered = t.lower()
+            if lowered in ("true", "yes", "1"):
+                return True
+            if lowered in ("false", "no", "0"):
+                return False
+            raise ValueError
+        if not t:
+            raise ValueError
+        return t
+    except ValueError:
+        raise SweepError(f"{where}: expected {_describe(kind)}, got {text!r}") from None
+
+
+def parse_values(text: str, kind: FieldKind | str, where: str) -> tuple:
+    """Values of an option: 'a,b,c', where each item may also be a range
+    'start:stop:num' (num values, ends included) or 'start:stop:num:log'
+    (geometric); ranges only for real-valued fields."""
+    if not isinstance(text, str) or not text.strip():
+        raise SweepError(f"{where}: expected one or more values separated by commas, got {text!r}")
+    k = kind.kind if isinstance(kind, FieldKind) else kind
+    values: list = []
+    for item in text.split(","):
+        m = _RANGE.match(item)
+        if m:
+            if k != "float":
+                raise SweepError(f"{where}: ranges start:stop:num are for real-valued options, got {item.strip()!r}")
+            start = _scalar_from_text(m.group(1), "float", where)
+            stop = _scalar_from_text(m.group(2), "float", where)
+            num = _scalar_from_text(m.group(3), "int", where)
+            values.extend(_range_values(start, stop, num, m.group(4) == "log", where))
+        else:
+            values.append(_scalar_from_text(item, kind, where))
+    return _unique(values, where)
+
+
+def _scalar_from_toml(value: Any, kind: FieldKind | str, where: str) -> Any:
+    k = kind.kind if isinstance(kind, FieldKind) else kind
+    if isinstance(kind, FieldKind) and kind.optional and isinstance(value, str) and value.strip().lower() == "none":
+        return None
+    ok = {
+        "int": isinstance(value, int) and not isinstance(value, bool),
+        "float": isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value),
+        "str": isinstance(value, str) and bool(value.strip()),
+        "bool": isinstance(value, bool),
+    }[k]
+    if not ok:
+        raise SweepError(f"{where}: expected {_describe(kind)}, got {value!r}")
+    return float(value) if k == "float" else value
+
+
+def toml_values(value: Any, kind: FieldKind | str, where: str) -> tuple:
+    """Values of a TOML key: a scalar, an array of scalars, a table
+    {start, stop, num, log = false} (real-valued fields), or a string in the
+    option syntax of :func:`parse_values` for real-valued fields."""
+    k = kind.kind if isinstance(kind, FieldKind) else kind
+    if isinstance(value, dict):
+        if k != "float":
+            raise SweepError(f"{where}: a range table is for real-valued fields, got {value!r}")
+        unknown = set(value) - {"start", "stop", "num", "log"}
+        missing = {"start", "stop", "num"} - set(value)
+        if unknown or missing:
+            raise SweepError(f"{where}: a range table has keys start, stop, num and optionally log, got {sorted(value)}")
+        log = value.get("log", False)
+        if not isinstance(log, bool):
+            raise SweepError(f"{where}: log must be true or false, got {log!r}")
+        start = _scalar_from_toml(value["start"], "float", f"{where}.start")
+        stop = _scalar_from_toml(value["stop"], "float", f"{where}.stop")
+        return _unique(_range_values(start, stop, value["num"], log, where), where)
+    if isinstance(value, list):
+        if not value:
+            raise SweepError(f"{where}: the list of values is empty")
+        if len(value) > MAX_AXIS_VALUES:
+            raise SweepError(f"{where}: at most {MAX_AXIS_VALUES} values, got {len(value)}")
+        return _unique([_scalar_from_toml(v, kind, f"{where}[{i}]") for i, v in enumerate(value)], where)
+    if isinstance(value, str) and k == "float":
+        return parse_values(value, kind, where)
+    return (_scalar_from_toml(value, kind, where),)
+
+
+def _unique(values: list, where: str) -> tuple:
+    if len(values) > MAX_AXIS_VALUES:
+        raise SweepError(f"{where}: at most {MAX_AXIS_VALUES} values, got {len(values)}")
+    seen: list = []
+    for v in values:
+        if any(v == s and type(v) is type(s) for s in seen):
+            raise SweepError(f"{where}: the value {v!r} is listed twice")
+        seen.append(v)
+    return tuple(values)
+
+
+def _positive_int(value: Any, where: str, limit: int) -> int:
+    if not isinstance(value, int) or isinstance(value, bool) or not 1 <= value <= limit:
+        raise SweepError(f"{where}: expected an integer from 1 to {limit:,}, got {value!r}")
+    return value
+
+
+def _campaign_seed(value: Any, where: str) -> int:
+    if not isinstance(value, int) or isinstance(value, bool) or not 0 <= value <= MAX_CAMPAIGN_SEED:
+        raise SweepError(f"{where}: expected an integer from 0 to 2**63 - 1, got {value!r}")
+    return value
+
+
+def _archive_name(value: Any, where: str) -> str:
+    if not isinstance(value, str) or not value.strip():
+        raise SweepError(f"{where}: expected a file name ending in .h5 or .hdf5, got {value!r}")
+    if Path(value).suffix not in (".h5", ".hdf5"):
+        raise SweepError(f"{where}: the archive must end in .h5 or .hdf5, got {value!r}")
+    return value
+
+
+# -- the sweep specification --------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """What to run: a grid, trials per point, a campaign seed, where to write.
+
+    ``settings`` maps configuration fields ('scene.n_particles', ...) to their
+    values; a field with more than one value is an axis that makes one archive per
+    value (see the module docstring).  ``preset`` likewise.
+    """
+
+    out: str = "sweep.h5"
+    seed: int = 0
+    trials: int = 1
+    w_over_d: tuple[float, ...] = (1.6,)
+    g: tuple[float, ...] = (1e-2,)
+    preset: tuple[str, ...] = ("paper",)
+    settings: tuple[tuple[str, tuple], ...] = ()
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "out": self.out, "seed": self.seed, "trials": self.trials, "w_over_d": list(self.w_over_d),
+            "g": list(self.g), "preset": list(self.preset), "settings": {k: list(v) for k, v in self.settings},
+        }  # fmt: skip
+
+    def axes(self) -> list[tuple[str, tuple]]:
+        """The archive axes: (field or 'preset', values) with more than one value."""
+        out = [("preset", self.preset)] if len(self.preset) > 1 else []
+        return out + [(k, v) for k, v in self.settings if len(v) > 1]
+
+
+TOP_LEVEL_KEYS = ("out", "seed", "trials", "w_over_d", "g", "preset", *SECTIONS)
+
+
+def _load_toml(path: str | os.PathLike) -> dict[str, Any]:
+    try:
+        import tomllib  # Python >= 3.11
+    except ImportError:  # pragma: no cover - Python 3.10
+        try:
+            import tomli as tomllib  # type: ignore[no-redef]
+        except ImportError:
+            raise SweepError("reading a sweep file needs Python >= 3.11 or the package tomli (pip install tomli)") from None
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except FileNotFoundError:
+        raise SweepError(f"no such sweep file: {path}") from None
+    except IsADirectoryError:
+        raise SweepError(f"{path} is a folder, not a sweep file") from None
+    except OSError as exc:
+        raise SweepError(f"cannot read sweep file {path}: {exc.strerror or exc}") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise SweepError(f"{path} is not valid TOML: {' '.join(str(exc).split())}") from None
+
+
+def spec_from_toml(path: str | os.PathLike) -> dict[str, Any]:
+    """The sweep settings of a TOML file, checked, as keyword arguments of
+    :func:`build_spec` (``docs/campaigns.md`` shows the format)."""
+    where = os.fspath(path)
+    data = _load_toml(path)
+    unknown = sorted(set(data) - set(TOP_LEVEL_KEYS))
+    if unknown:
+        raise SweepError(f"{where}: unknown key(s) {', '.join(map(repr, unknown))}; known: {', '.join(TOP_LEVEL_KEYS)}")
+    out: dict[str, Any] = {}
+    if "out" in data:
+        out["out"] = _archive_name(data["out"], f"{where}: out")
+    if "seed" in data:
+        out["seed"] = _campaign_seed(data["seed"], f"{where}: seed")
+    if "trials" in data:
+        out["trials"] = _positive_int(data["trials"], f"{where}: trials", MAX_TRIALS)
+    for name in ("w_over_d", "g"):
+        if name in data:
+            out[name] = toml_values(data[name], "float", f"{where}: {name}")
+    if "preset" in data:
+        out["preset"] = toml_values(data["preset"], "str", f"{where}: preset")
+    settings: dict[str, tuple] = {}
+    for section in SECTIONS:
+        if section not in data:
+            continue
+        table = data[section]
+        if not isinstance(table, dict):
+            raise SweepError(f"{where}: [{section}] must be a table of fields, got {table!r}")
+        for name, value in table.items():
+            key = f"{section}.{name}"
+            if key in GRID_FIELDS:
+                raise SweepError(f"{where}: set {GRID_FIELDS[key]} at the top level of the file (it is the archive grid), not in [{section}]")
+            if key not in FIELD_KINDS:
+                known = ", ".join(k.split(".", 1)[1] for k in FIELD_KINDS if k.startswith(section + ".") and k not in GRID_FIELDS)
+                raise SweepError(f"{where}: unknown field {name!r} in [{section}]; known: {known}")
+            settings[key] = toml_values(value, FIELD_KINDS[key], f"{where}: {key}")
+    out["settings"] = settings
+    return out
+
+
+def build_spec(**given: Any) -> SweepSpec:
+    """A checked SweepSpec from keyword arguments (out, seed, trials, w_over_d, g,
+    preset, settings: {field: values}); missing ones take SweepSpec's defaults."""
+    unknown = set(given) - {f.name for f in fields(SweepSpec)}
+    if unknown:
+        raise SweepError(f"unknown sweep setting(s): {', '.join(sorted(unknown))}")
+    settings = dict(given.pop("settings", {}) or {})
+    for key in settings:
+        if key in GRID_FIELDS:
+            raise SweepError(f"{key} is the archive grid: give it as {GRID_FIELDS[key]}")
+        if key not in FIELD_KINDS:
+            raise SweepError(f"unknown configuration field {key!r}")
+    ordered = tuple((k, tuple(settings[k])) for k in FIELD_KINDS if k in settings)
+    spec = SweepSpec(**{k: (tuple(v) if isinstance(v, (list, tuple)) else v) for k, v in given.items()}, settings=ordered)
+    _archive_name(spec.out, "out")
+    _campaign_seed(spec.seed, "seed")
+    _positive_int(spec.trials, "trials", MAX_TRIALS)
+    for name in ("w_over_d", "g", "preset"):
+        values = getattr(spec, name)
+        if not values:
+            raise SweepError(f"{name}: at least one value is needed")
+        _unique(list(values), name)
+    return spec
+
+
+# -- planning -----------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CampaignPlan:
+    """One archive of a sweep: its file, base configuration, axis values and grid."""
+
+    path: Path
+    config: SimConfig
+    """Validated base configuration (scene.w_over_d, physics.g: the first condition)."""
+    axis_values: dict[str, Any]
+    conditions: tuple[tuple[float, float], ...]
+    """(w/d, g) pairs, w/d-major."""
+
+    def planned(self, campaign_seed: int, trials: int) -> list[tuple[float, float, int]]:
+        return [(w, g, s) for w, g in self.conditions for s in condition_seeds(campaign_seed, w, g, trials)]
+
+
+def _format_axis_value(v: Any) -> str:
+    if v is None:
+        return "none"
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return format(v, ".12g")
+    return str(v)
+
+
+def _archive_path(out: str, axis_values: dict[str, Any]) -> Path:
+    path = Path(out)
+    if not axis_values:
+        return path
+    parts = []
+    for key, v in axis_values.items():
+        label = AXIS_LABELS.get(key)
+        text = _format_axis_value(v)
+        parts.append(f"{label}{text}" if label else f"{key.rsplit('.', 1)[-1]}-{text}")
+    name = "_".join([path.stem, *parts])
+    name = re.sub(r"[^A-Za-z0-9._+-]", "-", name)
+    return path.with_name(name + path.suffix)
+
+
+def plan_campaigns(spec: SweepSpec) -> list[CampaignPlan]:
+    """One plan per archive, every configuration and condition validated (a
+    ConfigError names the archive axes and the condition it concerns)."""
+    axes = spec.axes()
+    n_points = len(spec.w_over_d) * len(spec.g)
+    n_archives = math.prod(len(v) for _, v in axes) if axes else 1
+    if n_points * n_archives * spec.trials > MAX_PLANNED:
+        raise SweepError(
+            f"the sweep plans {n_points * n_archives * spec.trials:,} trials "
+            f"({n_archives} archive(s) x {n_points} conditions x {spec.trials} trials); at most {MAX_PLANNED:,}"
+        )
+    fixed = {k: v[0] for k, v in spec.settings if len(v) == 1}
+    conditions = tuple((w, g) for w in spec.w_over_d for g in spec.g)
+    plans, names = [], {}
+    for combo in itertools.product(*(values for _, values in axes)):
+        axis_values = dict(zip((k for k, _ in axes), combo))
+        preset_name = axis_values.get("preset", spec.preset[0])
+        context = ", ".join(f"{k}={_format_axis_value(v)}" for k, v in axis_values.items())
+        prefix = f"{context}: " if context else ""
+        try:
+            cfg = preset(preset_name)
+        except ConfigError as exc:
+            raise ConfigError(f"{prefix}{exc}") from None
+        values = {**fixed, **{k: v for k, v in axis_values.items() if k != "preset"}}
+        sections = {name: getattr(cfg, name) for name in SECTIONS}
+        for key, value in values.items():
+            section, name = key.split(".", 1)
+            sections[section] = replace(sections[section], **{name: value})
+        cfg = replace(cfg, **sections).with_condition(*conditions[0])
+        for w, g in conditions:
+            try:
+                validate(cfg.with_condition(w, g))
+            except ConfigError as exc:
+                raise ConfigError(f"{prefix}at w/d={w:g}, g={g:g}: {exc}") from None
+        path = _archive_path(spec.out, axis_values)
+        if path in names:
+            raise SweepError(f"archive axes {names[path]} and {context} would both write {path}; make the values distinct")
+        names[path] = context
+        plans.append(CampaignPlan(path, cfg, axis_values, conditions))
+    return plans
+
+
+# -- tasks (what a worker runs) -------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Task:
+    """A worker's unit of work: trials of one condition of one archive."""
+
+    campaign: int
+    """Index of the CampaignPlan."""
+    config_json: str
+    w_over_d: float
+    g: float
+    seeds: tuple[int, ...]
+    device: str
+    """'cpu', 'cuda', 'cuda:k', or 'auto' (the worker's GPU if it has one, else cpu)."""
+    shard_dir: str
+    provenance: dict[str, Any]
+    """Sweep-level provenance (command line, seed derivation, ...)."""
+
+
+@dataclass
+class TrialSummary:
+    """The few numbers of a finished trial the client shows (the rest is in the shard)."""
+
+    w_over_d: float
+    g: float
+    seed: int
+    outcome: str
+    n_out: int
+    wall_time: float
+    particle_steps: int
+    message: str = ""
+
+
+@dataclass
+class TaskReport:
+    """What a worker sends back: where its trials are, and a summary of each."""
+
+    campaign: int
+    shard: str | None
+    trials: list[TrialSummary] = field(default_factory=list)
+    failures: list[TrialSummary] = field(default_factory=list)
+    """Unstable trials (not archived)."""
+    sim_seconds: float = 0.0
+    write_seconds: float = 0.0
+    host: str = ""
+    device: str = ""
+
+
+_WORKER_PROVENANCE: dict[tuple[str, str], dict[str, Any]] = {}
+
+
+def _worker_provenance(device: str, precision: str) -> dict[str, Any]:
+    """This process's provenance, computed once (so that all its shards share one
+    provenance and merge into one append)."""
+    from hopper.campaign import provenance
+
+    key = (device, precision)
+    if key not in _WORKER_PROVENANCE:
+        _WORKER_PROVENANCE[key] = provenance(device, precision, command_line="")
+    return _WORKER_PROVENANCE[key]
+
+
+def _resolve_task_device(device: str) -> str:
+    if device != "auto":
+        return device
+    import warp as wp
+
+    wp.init()
+    return "cuda" if wp.is_cuda_available() else "cpu"
+
+
+def run_task(task: Task) -> TaskReport:
+    """Run a task's trials and write them to a fresh shard; CPU: one trial at a
+    time, each appended to the shard as soon as it ends; CUDA: all in one batch."""
+    import platform
+
+    from hopper.archive import append_trials
+    from hopper.engine import Simulation, TrialSpec
+    from hopper.outcomes import UNSTABLE
+
+    if not os.path.isdir(task.shard_dir):
+        raise SweepError(
+            f"shard folder {task.shard_dir} does not exist on worker {platform.node()}: "
+            "it must be on a filesystem that the client and every worker share (--shard-dir)"
+        )
+    config = SimConfig.from_json(task.config_json)
+    device = _resolve_task_device(task.device)
+    prov = {**_worker_provenance(device, config.numerics.precision), **task.provenance}
+    name = f"w{task.w_over_d!r}_g{task.g!r}_s{task.seeds[0]}-{len(task.seeds)}_{uuid.uuid4().hex[:12]}.h5"
+    shard = os.path.join(task.shard_dir, re.sub(r"[^A-Za-z0-9._+-]", "-", name))
+    report = TaskReport(task.campaign, None, host=platform.node(), device=prov.get("device", device))
+    specs = [TrialSpec(task.w_over_d, task.g, s) for s in task.seeds]
+    batches = [specs[i : i + 1] for i in range(len(specs))] if device == "cpu" else [specs]
+    for batch in batches:
+        t0 = time.perf_counter()
+        results = Simulation(config, batch, device).run()
+        t1 = time.perf_counter()
+        good = [r for r in results if r.outcome != UNSTABLE]
+        if good:
+            append_trials(shard, config, good, prov)
+            report.shard = shard
+        report.sim_seconds += t1 - t0
+        report.write_seconds += time.perf_counter() - t1
+        for r in results:
+            summary = TrialSummary(r.w_over_d, r.g, r.seed, r.outcome, r.n_out, r.wall_time, r.steps * r.n_particles, r.message)
+            (report.failures if r.outcome == UNSTABLE else report.trials).append(summary)
+    return report
+
+
+# -- shards -------------------------------------------------------------------
+
+
+def shard_folder(archive: Path, shard_root: str | os.PathLike | None = None) -> Path:
+    """Where the shards of an archive live: ARCHIVE.shards beside it, or under shard_root."""
+    root = Path(shard_root) if shard_root is not None else archive.parent
+    return root / (archive.name + ".shards")
+
+
+def list_shards(folder: Path) -> list[Path]:
+    """The complete shards in a folder (half-written ones end in .tmp and are skipped)."""
+    if not folder.is_dir():
+        return []
+    return sorted(p for p in folder.iterdir() if p.suffix == ".h5" and p.is_file())
+
+
+@dataclass
+class MergeStats:
+    merged: int = 0
+    """Trials added to the campaign."""
+    duplicates: int = 0
+    """Trials dropped because the campaign (or an earlier shard) already held them."""
+    shards: int = 0
+    bad: list[str] = field(default_factory=list)
+    """Shards that could not be read (renamed to *.bad; their trials will rerun)."""
+    seconds: float = 0.0
+
+
+def _trial_keys(trials: dict[str, np.ndarray]) -> set[tuple[float, float, int]]:
+    return set(zip(trials["w_over_d"].tolist(), trials["g"].tolist(), trials["seed"].tolist()))
+
+
+def merge_shards(archive: str | os.PathLike, config: SimConfig, shards: Sequence[str | os.PathLike]) -> MergeStats:
+    """Move the trials of `shards` into the campaign archive, then delete the shards.
+
+    Trials the campaign already holds are dropped (so a shard merged before a crash
+    and left behind, or a trial run twice, is harmless).  Trials are appended in
+    one atomic ``append_trials`` per distinct provenance (i.e. per worker), so each
+    trial keeps the record of the device it ran on.  A shard is deleted only once
+    its trials are in the campaign.
+    """
+    from hopper.archive import ArchiveError, append_trials, open_archive
+
+    t0 = time.perf_counter()
+    stats = MergeStats()
+    archive = os.fspath(archive)
+    present = _trial_keys(open_archive(archive).trials) if os.path.exists(archive) else set()
+    groups: dict[str, tuple[dict[str, Any], list]] = {}
+    done: list[str] = []
+    w0, g0 = config.scene.w_over_d, config.physics.g
+    for shard in sorted(os.fspath(s) for s in shards):
+        try:
+            camp = open_archive(shard)
+        except ArchiveError as exc:
+            with contextlib.suppress(OSError):
+                os.replace(shard, shard + ".bad")
+            stats.bad.append(f"{shard}: {exc}")
+            continue
+        if camp.config.with_condition(w0, g0) != config:
+            raise SweepError(f"shard {shard} was made with another configuration: it does not belong to {archive}; move it away")
+        for k in range(camp.n_trials):
+            key = (float(camp.trials["w_over_d"][k]), float(camp.trials["g"][k]), int(camp.trials["seed"][k]))
+            if key in present:
+                stats.duplicates += 1
+                continue
+            present.add(key)
+            prov = {n: v for n, v in camp.appends[int(camp.trials["append_index"][k])].items() if n != "n_trials"}
+            group = groups.setdefault(json.dumps(prov, sort_keys=True, default=str), (prov, []))
+            group[1].append(camp.result(k))
+        done.append(shard)
+    for prov, results in groups.values():
+        results.sort(key=lambda r: (r.w_over_d, r.g, r.seed))
+        append_trials(archive, config, results, prov)
+        stats.merged += len(results)
+    for shard in done:
+        with contextlib.suppress(FileNotFoundError):
+            os.remove(shard)
+    stats.shards = len(done)
+    if done:
+        _fsync_dir(os.path.dirname(done[0]))
+    stats.seconds = time.perf_counter() - t0
+    return stats
+
+
+def _fsync_dir(folder: str) -> None:
+    with contextlib.suppress(OSError):
+        fd = os.open(folder, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+@contextlib.contextmanager
+def _locked(folder: Path, archive: Path) -> Iterator[None]:
+    """Hold an exclusive lock on FOLDER/sweep.lock for the sweep (released by the
+    kernel if the process dies)."""
+    lock = folder / "sweep.lock"
+    fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            import fcntl
+
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise SweepError(f"another hopper sweep is writing {archive} (it holds {lock}); wait for it to end") from None
+        except (ImportError, OSError):
+            pass  # no flock on this filesystem: run unlocked
+        yield
+    finally:
+        os.close(fd)
+
+
+# -- executors ----------------------------------------------------------------
+
+EXECUTORS = ("auto", "inline", "processes", "dask")
+
+
+def default_batch(device: str, missing: int) -> int:
+    """Seeds per task: cpu 1 (workers stay busy to the end); cuda the condition's
+    missing trials, at most 4096 (one launch); auto 64 (a CPU worker runs them one
+    by one, a GPU worker in one launch)."""
+    if device == "cpu":
+        return 1
+    if device == "auto":
+        return min(missing, 64)
+    return max(1, min(missing, 4096))
+
+
+def resolve_executor(executor: str, device: str, workers: int, scheduler: str | None) -> str:
+    if executor not in EXECUTORS:
+        raise SweepError(f"unknown executor {executor!r}; choose one of: {', '.join(EXECUTORS)}")
+    if scheduler is not None and executor not in ("auto", "dask"):
+        raise SweepError(f"--scheduler needs the dask executor, not {executor!r}")
+    if executor != "auto":
+        return executor
+    if scheduler is not None:
+        return "dask"
+    if workers <= 1 or device.startswith("cuda"):
+        return "inline"
+    return "processes"
+
+
+def _import_dask():
+    try:
+        import distributed
+    except ImportError:
+        raise SweepError("the dask executor needs Dask: pip install 'hopper[dask]'") from None
+    return distributed
+
+
+def _execute(tasks: list[Task], executor: str, workers: int, scheduler: str | None) -> Iterator[TaskReport]:
+    """Run tasks, yielding each report as its task ends (any order)."""
+    if executor == "inline":
+        for task in tasks:
+            yield run_task(task)
+        return
+    if executor == "processes":
+        import concurrent.futures as futures
+
+        pool = futures.ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+        try:
+            pending = [pool.submit(run_task, t) for t in tasks]
+            for fut in futures.as_completed(pending):
+                yield fut.result()
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+        return
+    distributed = _import_dask()
+    import logging
+
+    cluster = None
+    if scheduler is None:
+        cluster = distributed.LocalCluster(
+            n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=logging.WARNING
+        )
+        client = distributed.Client(cluster)
+    else:
+        try:
+            client = distributed.Client(scheduler, timeout=30)
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise SweepError(f"cannot reach the Dask scheduler at {scheduler}: {' '.join(str(exc).split())}") from None
+    pending: list = []
+    try:
+        pending = client.map(run_task, tasks, pure=False)
+        for fut in distributed.as_completed(pending):
+            yield fut.result()
+    finally:
+        with contextlib.suppress(Exception):
+            client.cancel(pending)
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+# -- the sweep ----------------------------------------------------------------
+
+
+@dataclass
+class CampaignOutcome:
+    """How one archive of a sweep stands after :func:`run_sweep`."""
+
+    plan: CampaignPlan
+    planned: int
+    present_before: int
+    """Planned trials already in the archive (or its shards) before this run."""
+    ran: int = 0
+    present_after: int = 0
+    extra: int = 0
+    """Trials in the archive that are not in this sweep's plan (e.g. from `hopper sim`)."""
+    duplicates: int = 0
+    bad_shards: list[str] = field(default_factory=list)
+    trials: list[TrialSummary] = field(default_factory=list)
+    """Trials run now."""
+
+    @property
+    def missing(self) -> int:
+        return self.planned - self.present_after
+
+    @property
+    def complete(self) -> bool:
+        return self.missing == 0
+
+
+@dataclass
+class SweepSummary:
+    campaigns: list[CampaignOutcome] = field(default_factory=list)
+    failures: list[TrialSummary] = field(default_factory=list)
+    executor: str = ""
+    wall_time: float = 0.0
+    sim_seconds: float = 0.0
+    """Summed over workers."""
+    shard_seconds: float = 0.0
+    """Summed over workers: writing shards."""
+    merge_seconds: float = 0.0
+    merges: int = 0
+    particle_steps: int = 0
+
+    @property
+    def complete(self) -> bool:
+        return all(c.complete for c in self.campaigns)
+
+    @property
+    def write_fraction(self) -> float:
+        """Archive writing (shards and merges) per second of simulation."""
+        return (self.shard_seconds + self.merge_seconds) / max(self.sim_seconds, 1e-12)
+
+
+def survey(spec: SweepSpec, shard_root: str | os.PathLike | None = None) -> list[CampaignOutcome]:
+    """How far each archive of the sweep is, reading the archives and their shards
+    (nothing is written): ``planned`` and ``present_before`` per archive."""
+    from hopper.archive import ArchiveError, open_archive
+
+    outcomes = []
+    for plan in plan_campaigns(spec):
+        present: set = set()
+        if plan.path.exists():
+            present |= _trial_keys(open_archive(plan.path).trials)
+        for shard in list_shards(shard_folder(plan.path, shard_root)):
+            with contextlib.suppress(ArchiveError):
+                present |= _trial_keys(open_archive(shard).trials)
+        planned = set(plan.planned(spec.seed, spec.trials))
+        outcomes.append(CampaignOutcome(plan, len(planned), len(planned & present)))
+    return outcomes
+
+
+def _sweep_provenance(spec: SweepSpec, plan: CampaignPlan, executor: str, command_line: str) -> dict[str, Any]:
+    return {
+        "command_line": command_line,
+        "seed_derivation": SEED_DERIVATION,
+        "sweep_campaign_seed": spec.seed,
+        "sweep_trials_per_condition": spec.trials,
+        "sweep_grid": json.dumps(spec.to_dict(), sort_keys=True),
+        "sweep_axes": json.dumps(plan.axis_values, sort_keys=True),
+        "executor": executor,
+    }
+
+
+def _client_provenance(device: str, precision: str, command_line: str) -> dict[str, Any]:
+    from hopper.campaign import provenance
+
+    if device == "auto":
+        prov = provenance("cpu", precision, command_line)
+        prov.update(device="auto", device_name="per worker (see each append)")
+        return prov
+    return provenance(device, precision, command_line)
+
+
+def _check_resumable(plan: CampaignPlan, spec: SweepSpec, resume: bool, shards: list[Path]) -> None:
+    from hopper.archive import open_archive
+
+    path = plan.path
+    if not path.exists():
+        if shards and not resume:
+            raise SweepError(f"{shard_folder(path)} holds shards of an interrupted sweep; pass --resume to finish it")
+        return
+    if not resume:
+        raise SweepError(f"{path} exists; pass --resume to continue its sweep, or choose another --out")
+    campaign = open_archive(path)
+    for prov in campaign.appends:
+        if "sweep_campaign_seed" not in prov:
+            continue
+        if prov.get("seed_derivation") != SEED_DERIVATION:
+            raise SweepError(f"{path} was swept with another seed derivation ({prov.get('seed_derivation')!r}); use a new --out")
+        if int(prov["sweep_campaign_seed"]) != spec.seed:
+            raise SweepError(
+                f"{path} was swept with --seed {prov['sweep_campaign_seed']}; resuming with --seed {spec.seed} "
+                "would add other trials: use the same seed or another --out"
+            )
+        break
+
+
+def run_sweep(
+    spec: SweepSpec,
+    *,
+    device: str = "cpu",
+    workers: int = 1,
+    batch: int | None = None,
+    executor: str = "auto",
+    scheduler: str | None = None,
+    shard_root: str | os.PathLike | None = None,
+    resume: bool = False,
+    command_line: str = "",
+    merge_factor: float = 20.0,
+    on_start: Callable[[list[CampaignOutcome]], None] | None = None,
+    on_report: Callable[[TaskReport], None] | None = None,
+) -> SweepSummary:
+    """Run (or resume) a sweep; see the module docstring.
+
+    Args:
+        device: where workers run trials ('cpu', 'cuda', 'cuda:k', 'auto').
+        workers: processes for the processes executor or a Dask LocalCluster.
+        batch: seeds per task [see :func:`default_batch`].
+        merge_factor: merge shards into the archive at most once per
+            ``merge_factor`` x (duration of the previous merge).
+        on_start(outcomes): called once planning is done (before any trial runs).
+        on_report(report): called as each task ends.
+
+    Raises SweepError, ConfigError, ArchiveError (one-line messages).
+    """
+    from hopper.archive import append_trials, open_archive
+    from hopper.engine import resolve_device
+
+    if not isinstance(workers, int) or workers < 1:
+        raise SweepError(f"workers must be a positive integer, got {workers!r}")
+    if batch is not None and (not isinstance(batch, int) or batch < 1):
+        raise SweepError(f"batch must be a positive integer, got {batch!r}")
+    if device not in ("cpu", "auto") and not re.fullmatch(r"cuda(:\d+)?", device):
+        raise ConfigError(f"unknown device {device!r}; choose cpu, cuda, cuda:k or auto")
+    executor = resolve_executor(executor, device, workers, scheduler)
+    if executor != "dask" and device != "auto":
+        resolve_device(device)  # fail now if this machine lacks it (Dask workers check their own)
+    if executor == "dask":
+        _import_dask()
+    plans = plan_campaigns(spec)
+    for plan in plans:
+        if not plan.path.parent.is_dir():
+            raise SweepError(f"the folder of {plan.path} does not exist")
+    if shard_root is not None and not Path(shard_root).is_dir():
+        raise SweepError(f"shard folder {shard_root} does not exist")
+
+    t0 = time.perf_counter()
+    summary = SweepSummary(executor=executor + (f" ({scheduler})" if scheduler else ""))
+    folders = [shard_folder(p.path, shard_root) for p in plans]
+    for plan, folder in zip(plans, folders):
+        _check_resumable(plan, spec, resume, list_shards(folder))
+
+    with contextlib.ExitStack() as stack:
+        for plan, folder in zip(plans, folders):
+            folder.mkdir(exist_ok=True)
+            stack.enter_context(_locked(folder, plan.path))
+        outcomes: list[CampaignOutcome] = []
+        tasks_by_plan: list[list[Task]] = []
+        for i, (plan, folder) in enumerate(zip(plans, folders)):
+            prov_extra = _sweep_provenance(spec, plan, summary.executor, command_line)
+            # the archive exists from the start (an empty one opens), or its configuration is checked
+            append_trials(plan.path, plan.config, [], {**_client_provenance(device, plan.config.numerics.precision, command_line), **prov_extra})
+            for leftover in folder.glob("*.tmp"):
+                with contextlib.suppress(OSError):
+                    leftover.unlink()
+            stats = merge_shards(plan.path, plan.config, list_shards(folder))
+            summary.merge_seconds += stats.seconds
+            present = _trial_keys(open_archive(plan.path).trials)
+            planned = plan.planned(spec.seed, spec.trials)
+            planned_set = set(planned)
+            outcome = CampaignOutcome(plan, len(planned), len(planned_set & present), duplicates=stats.duplicates, bad_shards=stats.bad)
+            outcomes.append(outcome)
+            missing: dict[tuple[float, float], list[int]] = {}
+            for w, g, s in planned:
+                if (w, g, s) not in present:
+                    missing.setdefault((w, g), []).append(s)
+            tasks: list[Task] = []
+            for (w, g), seeds in missing.items():
+                size = batch or default_batch(device, len(seeds))
+                for j in range(0, len(seeds), size):
+                    tasks.append(Task(i, plan.config.to_json(), w, g, tuple(seeds[j : j + size]), device, str(folder), prov_extra))
+            tasks_by_plan.append(tasks)
+        # interleave: every condition's first batch, then every second one, ... (a
+        # partial sweep has even counts per point)
+        by_condition: dict[tuple[int, float, float], list[Task]] = {}
+        for tasks in tasks_by_plan:
+            for t in tasks:
+                by_condition.setdefault((t.campaign, t.w_over_d, t.g), []).append(t)
+        queues = list(by_condition.values())
+        order = [q[j] for j in range(max((len(q) for q in queues), default=0)) for q in queues if j < len(q)]
+        if on_start is not None:
+            on_start(outcomes)
+
+        pending: list[list[str]] = [[] for _ in plans]
+        last_merge_end, last_merge_cost = time.perf_counter(), 0.0
+
+        def merge(i: int, shards: Sequence[str | Path]) -> None:
+            nonlocal last_merge_cost
+            if not shards:
+                return
+            stats = merge_shards(plans[i].path, plans[i].config, shards)
+            outcomes[i].duplicates += stats.duplicates
+            outcomes[i].bad_shards.extend(stats.bad)
+            summary.merge_seconds += stats.seconds
+            summary.merges += 1
+            last_merge_cost = stats.seconds
+
+        def merge_pending() -> None:
+            nonlocal last_merge_end
+            for i, shards in enumerate(pending):
+                if shards:
+                    merge(i, shards)
+                    pending[i] = []
+            last_merge_end = time.perf_counter()
+
+        def final_merge() -> None:
+            # every complete shard in the folders, including any whose report was
+            # lost (a retried Dask task, an orphaned worker of a killed run)
+            for i, folder in enumerate(folders):
+                merge(i, list_shards(folder))
+
+        try:
+            if order:
+                for report in _execute(order, executor, workers, scheduler):
+                    if report.shard is not None:
+                        if not os.path.exists(report.shard):
+                            raise SweepError(
+                                f"shard {report.shard} written by worker {report.host} is not visible here: "
+                                "--shard-dir must be on a filesystem that the client and every worker share"
+                            )
+                        pending[report.campaign].append(report.shard)
+                    outcomes[report.campaign].ran += len(report.trials)
+                    outcomes[report.campaign].trials.extend(report.trials)
+                    summary.failures.extend(report.failures)
+                    summary.sim_seconds += report.sim_seconds
+                    summary.shard_seconds += report.write_seconds
+                    summary.particle_steps += sum(t.particle_steps for t in report.trials + report.failures)
+                    if on_report is not None:
+                        on_report(report)
+                    if time.perf_counter() - last_merge_end >= merge_factor * last_merge_cost:
+                        merge_pending()
+        except BaseException:
+            with contextlib.suppress(Exception):  # keep what finished; the first error wins
+                final_merge()
+            raise
+        final_merge()
+        for outcome, folder in zip(outcomes, folders):
+            trials = open_archive(outcome.plan.path).trials
+            present = _trial_keys(trials)
+            planned_set = set(outcome.plan.planned(spec.seed, spec.trials))
+            outcome.present_after = len(planned_set & present)
+            outcome.extra = len(present - planned_set)
+            if not list_shards(folder) and not any(folder.glob("*.bad")):
+                with contextlib.suppress(OSError):
+                    for leftover in folder.glob("*.tmp"):
+                        leftover.unlink()
+                    (folder / "sweep.lock").unlink()
+                    folder.rmdir()
+    summary.campaigns = outcomes
+    summary.wall_time = time.perf_counter() - t0
+    return summary
