@@ -71,5 +71,34 @@ def speed(
     console.print(f"wrote {json_path} and {png_path}")
 
 
+@bench_app.command("scaling")
+@user_errors
+def scaling(
+    particles: int = typer.Option(800, "--particles", "-n", help="Particles per trial."),
+    workers: str = typer.Option("1,2", "--workers", help="Comma-separated worker counts, measured in one run."),
+    steps: int = typer.Option(300, "--steps", help="Timed steps per worker."),
+    solver: str = typer.Option("lagged", "--solver", help="lagged or exact."),
+    out: Path = typer.Option(Path("bench"), "--out", "-o", help="Folder for bench_scaling.json."),
+) -> None:
+    """CPU throughput with 1, 2, ... worker processes (one trial each, concurrently)."""
+    import json
+
+    from hopper.bench import worker_scaling
+
+    if solver not in ("lagged", "exact"):
+        raise fail(f"unknown solver {solver!r}; choose lagged or exact")
+    rows = worker_scaling(particles, steps, _int_list(workers, "--workers"), solver)
+    table = Table(title=f"hopper bench scaling (cpu, N={particles}, {solver}, rk4)")
+    for col in ("workers", "aggregate particle-steps/s", "per worker", "speed-up"):
+        table.add_column(col, justify="right")
+    for r in rows:
+        per = ", ".join(f"{v:.3g}" for v in r["per_worker_particle_steps_per_s"])
+        table.add_row(str(r["workers"]), f"{r['aggregate_particle_steps_per_s']:.3g}", per, f"{r['speedup_vs_first']:.2f}")
+    console.print(table)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "bench_scaling.json").write_text(json.dumps(rows, indent=2))
+    console.print(f"wrote {out / 'bench_scaling.json'}")
+
+
 def register(app: typer.Typer) -> None:
     app.add_typer(bench_app, name="bench")

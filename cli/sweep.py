@@ -80,18 +80,23 @@ def _archive_rows(outcome, spec):
 
 
 def sweep_errors(command):
-    """Turn a SweepError into a UserError (one line, exit 2)."""
+    """Turn sweep, configuration and archive errors into a UserError (one line,
+    exit 2), with Rich markup escaped: messages name TOML tables like [scene]."""
     import functools
 
     @functools.wraps(command)
     def wrapper(*args, **kwargs):
+        from rich.markup import escape
+
+        from hopper.archive import ArchiveError
         from hopper.cli.common import UserError
+        from hopper.config import ConfigError
         from hopper.sweep import SweepError
 
         try:
             return command(*args, **kwargs)
-        except SweepError as exc:
-            raise UserError(str(exc)) from None
+        except (SweepError, ConfigError, ArchiveError, UserError) as exc:
+            raise UserError(escape(str(exc))) from None
 
     return wrapper
 

@@ -53,17 +53,21 @@ def scaled_scene(config: SimConfig, n_particles: int) -> SimConfig:
 
 
 def speed_point(
-    config: SimConfig, device: str, n_particles: int, n_trials: int, steps: int, warmup: int = 20
+    config: SimConfig, device: str, n_particles: int, n_trials: int, steps: int, warmup: int = 20, before_timing=None
 ) -> dict:
-    """Time `steps` steps of `n_trials` trials of `n_particles` particles."""
+    """Time `steps` steps of `n_trials` trials of `n_particles` particles.
+    before_timing(): called after the warm-up (e.g. a barrier across workers)."""
     cfg = scaled_scene(config, n_particles)
-    cfg = replace(cfg, protocol=replace(cfg.protocol, settle_speed=1e-300))  # stay in one phase
+    # stay in one phase (settling, so the clog test never runs: clog_speed 1 lets float32 validate)
+    cfg = replace(cfg, protocol=replace(cfg.protocol, settle_speed=1e-300, clog_speed=1.0))
     piles = [dense_pile(cfg, seed) for seed in range(n_trials)]
     specs = [TrialSpec(cfg.scene.w_over_d, cfg.physics.g, seed) for seed in range(n_trials)]
     t0 = time.perf_counter()
     sim = Simulation(cfg, specs, device, initial=(np.stack([p for p, _ in piles]), np.stack([r for _, r in piles])))
     sim.run(max_steps=warmup)
     t_setup = time.perf_counter() - t0
+    if before_timing is not None:
+        before_timing()
     t0 = time.perf_counter()
     sim.run(max_steps=steps)
     wall = time.perf_counter() - t0
@@ -84,6 +88,45 @@ def speed_point(
         "particle_steps_per_s": n_trials * n_particles * steps / wall,
         "cg_iters_per_stage": float(iters.mean() / stages) if cfg.numerics.solver == "exact" else 0.0,
     }
+
+
+def _timed_point(args) -> dict:
+    """Worker body for :func:`worker_scaling`: one speed point, with wall-clock
+    stamps of its timed region so concurrent workers can be aggregated."""
+    config_json, device, n_particles, steps, barrier = args
+    row = speed_point(SimConfig.from_json(config_json), device, n_particles, 1, steps, before_timing=barrier.wait)
+    row["end_time"] = time.time()
+    row["start_time"] = row["end_time"] - row["wall_s"]
+    return row
+
+
+def worker_scaling(n_particles: int, steps: int, workers: list[int], solver: str = "lagged") -> list[dict]:
+    """CPU throughput with k worker processes running one trial each at once
+    (Warp runs a CPU launch on one thread, so cores are used by processes).
+    Aggregate = all particle-steps / (last end - first start of the timed regions)."""
+    import concurrent.futures as futures
+    import multiprocessing
+
+    base = preset("paper")
+    cfg = replace(base, numerics=replace(base.numerics, solver=solver))
+    rows = []
+    ctx = multiprocessing.get_context("spawn")
+    manager = ctx.Manager()
+    for k in workers:
+        barrier = manager.Barrier(k)  # all workers start timing together
+        with futures.ProcessPoolExecutor(max_workers=k, mp_context=ctx) as pool:
+            parts = list(pool.map(_timed_point, [(cfg.to_json(), "cpu", n_particles, steps, barrier)] * k))
+        span = max(p["end_time"] for p in parts) - min(p["start_time"] for p in parts)
+        total = sum(p["trials_per_launch"] * p["n_particles"] * p["steps"] for p in parts)
+        rows.append({
+            "device": "cpu", "workers": k, "n_particles": n_particles, "solver": solver, "steps": steps,
+            "aggregate_particle_steps_per_s": total / span,
+            "per_worker_particle_steps_per_s": [p["particle_steps_per_s"] for p in parts],
+        })  # fmt: skip
+    base_rate = rows[0]["aggregate_particle_steps_per_s"]
+    for r in rows:
+        r["speedup_vs_first"] = r["aggregate_particle_steps_per_s"] / base_rate
+    return rows
 
 
 def speed_suite(

@@ -98,7 +98,11 @@ class Protocol:
     settle_speed: float = 0.01
     """Open the exit once max |v_y| / g < settle_speed."""
     clog_speed: float = 1e-10
-    """Clogged once max speed / g over particles above the exit < clog_speed."""
+    """Clogged once max speed / g over particles above the exit < clog_speed.
+    float32 cannot resolve speeds below ~2^-18 (1/(2 dt) + 1/4) (its coordinates
+    near y = 32-64 move in steps of 2^-18 <R>), so validate() refuses float32 with a
+    clog_speed g under that floor, which includes the paper's 1e-10
+    (docs/numerics.md)."""
     clog_component: str = "speed"
     """'speed': |v| (paper); 'vy': |v_y| only (2017 code)."""
     removal_y: float = -10.0
@@ -195,8 +199,30 @@ def _finite_positive(name: str, value: float) -> None:
         raise ConfigError(f"{name} must be a positive number, got {value!r}")
 
 
+_TYPE_CHECKS = {
+    "int": ("an integer", lambda v: isinstance(v, int) and not isinstance(v, bool)),
+    "float": ("a number", lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)),
+    "float | None": ("a number or None", lambda v: v is None or (isinstance(v, (int, float)) and not isinstance(v, bool))),
+    "str": ("a string", lambda v: isinstance(v, str)),
+    "bool": ("true or false", lambda v: isinstance(v, bool)),
+}
+
+
+def _check_types(cfg: SimConfig) -> None:
+    """Every field has its declared type (so that a wrong type is a ConfigError,
+    not a TypeError or a silently truthy string)."""
+    for section in ("scene", "physics", "numerics", "protocol"):
+        obj = getattr(cfg, section)
+        for f in fields(obj):
+            check = _TYPE_CHECKS.get(str(f.type))
+            value = getattr(obj, f.name)
+            if check is not None and not check[1](value):
+                raise ConfigError(f"{section}.{f.name} must be {check[0]}, got {value!r}")
+
+
 def validate(cfg: SimConfig) -> SimConfig:
     """Check every field; return cfg unchanged or raise ConfigError (one line)."""
+    _check_types(cfg)
     s, p, n, pr = cfg.scene, cfg.physics, cfg.numerics, cfg.protocol
     if not isinstance(s.n_particles, int) or isinstance(s.n_particles, bool) or s.n_particles < 1:
         raise ConfigError(f"particles must be a positive integer, got {s.n_particles!r}")
@@ -239,12 +265,27 @@ def validate(cfg: SimConfig) -> SimConfig:
         raise ConfigError(f"unknown clog component {pr.clog_component!r}; choose one of: speed, vy")
     _finite_positive("settle_speed", pr.settle_speed)
     _finite_positive("clog_speed", pr.clog_speed)
+    if n.precision == "float32":
+        # float32 keeps 24 bits: a coordinate y in [32, 64) (a paper-scale pile) moves
+        # in steps of ulp = 2^-18 <R>, so a particle slower than ulp / (2 dt) stops
+        # moving, and rounded forces leave speeds of ~ulp / 4 per unit time even at
+        # rest.  Measured (docs/numerics.md): max|v|/g stalls at 1.1e-4 (g = 0.05,
+        # dt = 0.1, 40 particles), 1e6 times above the paper's 1e-10.
+        ulp = 2.0**-18
+        floor = ulp * (0.5 / n.dt + 0.25)
+        if pr.clog_speed * p.g < floor:
+            raise ConfigError(
+                f"float32 cannot reach the clog criterion max speed/g < {pr.clog_speed:g} at g = {p.g:g}, dt = {n.dt:g}: "
+                f"float32 coordinates near y = 32-64 move in steps of {ulp:.1e}, so speeds stall near {floor:.1e} "
+                f"(max speed/g ~ {floor / p.g:.1e}; measured in docs/numerics.md) and a clog would never be detected; "
+                f"use --precision float64, or a clog_speed of at least {floor / p.g:.1e}"
+            )
     if pr.max_time is not None:
         _finite_positive("max-time", pr.max_time)
     if pr.max_settle_time is not None:
         _finite_positive("max-settle-time", pr.max_settle_time)
-    if not (pr.removal_y < 0):
-        raise ConfigError(f"removal_y must be below the exit (negative), got {pr.removal_y!r}")
+    if not (-math.inf < pr.removal_y < 0):
+        raise ConfigError(f"removal_y must be a finite height below the exit (negative), got {pr.removal_y!r}")
     if not (0.0 < pr.floor_y < 5.0):
         raise ConfigError(f"floor_y must lie in (0, 5), got {pr.floor_y!r}")
     if cfg.preset not in PRESETS:

@@ -477,6 +477,21 @@ def _archive_path(out: str, axis_values: dict[str, Any]) -> Path:
     return path.with_name(name + path.suffix)
 
 
+def _validate_at(cfg: SimConfig, w: float, g: float, prefix: str) -> None:
+    """validate() at one condition; the message names the condition only when the
+    error depends on it."""
+    try:
+        validate(cfg.with_condition(w, g))
+    except ConfigError as exc:
+        try:
+            validate(cfg.with_condition(1.0, 1e-2))
+            depends = True
+        except ConfigError as neutral:
+            depends = str(neutral) != str(exc)
+        where = f"at w/d={w:g}, g={g:g}: " if depends else ""
+        raise ConfigError(f"{prefix}{where}{exc}") from None
+
+
 def plan_campaigns(spec: SweepSpec) -> list[CampaignPlan]:
     """One plan per archive, every configuration and condition validated (a
     ConfigError names the archive axes and the condition it concerns)."""
@@ -507,10 +522,7 @@ def plan_campaigns(spec: SweepSpec) -> list[CampaignPlan]:
             sections[section] = replace(sections[section], **{name: value})
         cfg = replace(cfg, **sections).with_condition(*conditions[0])
         for w, g in conditions:
-            try:
-                validate(cfg.with_condition(w, g))
-            except ConfigError as exc:
-                raise ConfigError(f"{prefix}at w/d={w:g}, g={g:g}: {exc}") from None
+            _validate_at(cfg, w, g, prefix)
         path = _archive_path(spec.out, axis_values)
         if path in names:
             raise SweepError(f"archive axes {names[path]} and {context} would both write {path}; make the values distinct")

@@ -153,6 +153,8 @@ def verify_archive(
     """
     import warp as wp
 
+    import hopper.engine  # noqa: F401  (sets Warp's log level before wp.init)
+
     campaign = open_archive(path)
     n = campaign.n_trials
     if trials is None:

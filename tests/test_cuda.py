@@ -1,0 +1,40 @@
+"""CUDA against the CPU, and batch invariance on CUDA (skipped without a GPU)."""
+
+import numpy as np
+import pytest
+import warp as wp
+
+from helpers_sim import config, constructed, random_pile
+from hopper.engine import Simulation, TrialSpec
+
+wp.init()
+pytestmark = pytest.mark.skipif(not wp.is_cuda_available(), reason="needs a CUDA device")
+
+
+@pytest.mark.parametrize("solver", ["exact", "lagged"])
+def test_cuda_forces_and_velocities_match_the_cpu(solver):
+    rng = np.random.default_rng(1)
+    piles = [random_pile(rng, 200) for _ in range(3)]
+    init = (np.stack([p[0] for p in piles]), np.stack([p[1] for p in piles]))
+    cfg = config(200, solver=solver, tol=1e-13)
+    out = {}
+    for dev in ("cpu", "cuda"):
+        sim = constructed(cfg, *init, w_over_d=1.3, g=0.02, device=dev)
+        F, diag = sim.force_and_diagonal()
+        out[dev] = (F, diag, sim.stage_velocity())
+    np.testing.assert_allclose(out["cuda"][0], out["cpu"][0], rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(out["cuda"][1], out["cpu"][1])
+    scale = np.abs(out["cpu"][2]).max()
+    np.testing.assert_allclose(out["cuda"][2], out["cpu"][2], rtol=0, atol=1e-10 * scale)
+
+
+@pytest.mark.parametrize("solver", ["exact", "lagged"])
+def test_cuda_trial_repeats_and_is_batch_invariant(solver):
+    cfg = config(40, solver=solver, half_width=8.0)
+    alone = Simulation(cfg, [TrialSpec(1.5, 0.05, 5)], "cuda").run()[0]
+    again = Simulation(cfg, [TrialSpec(1.5, 0.05, 5)], "cuda").run()[0]
+    mates = Simulation(cfg, [TrialSpec(2.5, 0.05, 9), TrialSpec(1.5, 0.05, 5), TrialSpec(0.7, 0.08, 3)], "cuda").run()
+    for other in (again, mates[1]):
+        assert (other.outcome, other.steps) == (alone.outcome, alone.steps)
+        np.testing.assert_array_equal(other.exit_times, alone.exit_times)
+        np.testing.assert_array_equal(other.final_positions, alone.final_positions)
