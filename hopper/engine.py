@@ -141,9 +141,11 @@ class Simulation:
         trials: Sequence[TrialSpec],
         device: str = "cpu",
         initial: tuple[np.ndarray, np.ndarray] | None = None,
+        save_every: int | None = None,
     ):
         """initial: optional (positions (T, N, 2), radii (T, N)) float64 [<R>] instead
-        of the seeded fill (tests and replays of constructed configurations)."""
+        of the seeded fill (tests and replays of constructed configurations).
+        save_every: keep the positions every this many steps (for movies)."""
         if not trials:
             raise ConfigError("a batch needs at least one trial")
         for t in trials:
@@ -176,6 +178,11 @@ class Simulation:
             self._setup_scratch()
         self.wall_time = 0.0
         self._step_graph = None
+        if save_every is not None and save_every < 1:
+            raise ConfigError(f"save_every must be a positive number of steps, got {save_every}")
+        self.save_every = save_every
+        self._frames: list[list[np.ndarray]] = [[] for _ in self.trials]
+        self._frame_steps: list[list[int]] = [[] for _ in self.trials]
 
     # -- set-up -------------------------------------------------------------------
     def _setup_model(self) -> None:
@@ -475,6 +482,8 @@ class Simulation:
                 self.stale.zero_()
                 self.chunk_vmax.zero_()
                 n = chunk if max_steps is None else min(chunk, max_steps - done_steps)
+                if self.save_every is not None:
+                    n = min(n, self.save_every - done_steps % self.save_every)
                 for _ in range(n):
                     self.launch_step()
                 if self.stale.numpy()[0] != 0 and snap is not None:
@@ -482,6 +491,8 @@ class Simulation:
                     chunk = max(1, chunk // 4)
                     continue
                 done_steps += n
+                if self.save_every is not None and done_steps % self.save_every == 0:
+                    self._save_frame(running)
                 vmax = float(self.chunk_vmax.numpy()[0])
                 if self.stale.numpy()[0] != 0:
                     # one step moved a particle past half the skin: far outside the
@@ -495,6 +506,17 @@ class Simulation:
             wp.synchronize_device(self.device)
         self.wall_time += time.perf_counter() - t0
         return self.results()
+
+    def _save_frame(self, was_running: np.ndarray) -> None:
+        st = self.state
+        x = st.x.numpy().astype(np.float32).reshape(st.T, st.N, 2)
+        alive = st.alive.numpy().reshape(st.T, st.N)
+        steps = st.trial_steps.numpy()
+        for k in np.flatnonzero(was_running):
+            frame = x[k].copy()
+            frame[alive[k] == 0] = np.nan
+            self._frames[k].append(frame)
+            self._frame_steps[k].append(int(steps[k]))
 
     # -- results --------------------------------------------------------------------
     def results(self) -> list[TrialResult]:
@@ -550,6 +572,8 @@ class Simulation:
                     final_radii=radii,
                     arch_ids=arch,
                     message=message,
+                    frames=np.array(self._frames[k], dtype=np.float32).reshape(-1, N, 2),
+                    frame_steps=np.array(self._frame_steps[k], dtype=np.int64),
                 )
             )
         return out

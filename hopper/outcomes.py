@@ -56,6 +56,12 @@ class TrialResult:
     arch_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int32))
     message: str = ""
     """For unstable trials: what blew up and what to try."""
+    frames: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 2), dtype=np.float32))
+    """(n_frames, n_particles, 2) float32 [<R>]: positions every `save_every` steps
+    while the trial ran (NaN once a particle left the computation); empty unless
+    the run saved frames."""
+    frame_steps: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    """(n_frames,) int64: the trial's step count at each frame."""
 
     @property
     def n_out(self) -> int:

@@ -76,3 +76,13 @@ def test_clogged_trials_carry_a_valid_arch(small):
         geometry = HopperGeometry.from_scene(small.with_condition(w_over_d=r.w_over_d).scene)
         assert arch_problems(r.final_positions, r.final_radii, geometry, rows) == []
     assert clogged[0].arch_size == 1  # w/d = 0.6 < d_min: one particle plugs the exit
+
+
+def test_saved_frames_follow_the_trial(small):
+    sim = Simulation(small, [TrialSpec(3.0, G, 1)], "cpu", save_every=500)
+    (r,) = sim.run()
+    assert r.frames.shape == (len(r.frame_steps), 40, 2) and len(r.frame_steps) >= 3
+    assert np.all(np.diff(r.frame_steps) == 500) and r.frame_steps[-1] <= r.steps
+    assert np.isnan(r.frames[-1]).any() or r.frame_steps[-1] < r.steps  # removed particles are NaN
+    first = r.frames[0]
+    assert np.isfinite(first).all() and first[:, 1].min() > 0  # all in the hopper while settling
