@@ -43,13 +43,14 @@ def section(name):
 
 import warp as wp  # noqa: E402
 
-from hopper.bench import speed_suite, write_report  # noqa: E402
+from hopper.bench import speed_point, speed_suite, write_report  # noqa: E402
 from hopper.config import preset  # noqa: E402
 from hopper.engine import Simulation, TrialSpec  # noqa: E402
 
 wp.init()
 report["device"] = wp.get_device("cuda").name
 report["warp"] = wp.__version__
+report["commit"] = (Path(__file__).resolve().parent.parent / ".commit").read_text().strip() if (Path(__file__).resolve().parent.parent / ".commit").exists() else "unknown"
 
 
 def cfg_for(n, solver, half_width=12.0, **protocol):
@@ -129,9 +130,26 @@ def _():
 def _():
     trials = [1, 16, 128, 1024] if quick else [1, 16, 128, 1024, 4096]
     particles = [800, 8000] if quick else [800, 8000, 80000]
-    rows = speed_suite("cuda", particles, trials, ["lagged", "exact"], 100 if quick else 200,
+    rows = speed_suite("cuda", particles, trials, ["lagged", "exact"], 50 if quick else 100,
                        progress=lambda r: print(json.dumps(r), flush=True))
-    write_report(rows, out, report.get("commit", "unknown"))
+    report["sections"]["bench_speed_rows"] = rows
+    save()
+    try:
+        write_report(rows, out, report.get("commit", "unknown"))
+    except ImportError as exc:  # no matplotlib on the GPU machine: chart drawn at home
+        print("no chart:", exc)
+    return rows
+
+
+@section("bench_implicit_and_float32")
+def _():
+    rows = []
+    base = preset("paper")
+    for integ, dt, prec in (("implicit", 1.0, "float64"), ("rk4", 0.1, "float32")):
+        cfg = replace(base, numerics=replace(base.numerics, integrator=integ, dt=dt, precision=prec, solver="lagged" if integ == "rk4" else "exact"))
+        for t in (128, 1024):
+            rows.append(speed_point(cfg, "cuda", 800, t, 50))
+            print(json.dumps(rows[-1]), flush=True)
     return rows
 
 
