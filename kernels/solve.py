@@ -113,6 +113,29 @@ def solve_kernels(scalar):
         return force, diag, diag * ui - usum + dt * ku
 
     @wp.func
+    def start_cg_row(
+        i: int,
+        guess: vec2,
+        d: scalar,
+        r: vec2,
+        rhs: vec2,
+        v: wp.array(dtype=vec2),
+        diag: wp.array(dtype=scalar),
+        res: wp.array(dtype=vec2),
+        direction: wp.array(dtype=vec2),
+        res2: wp.array(dtype=scalar),
+        force2: wp.array(dtype=scalar),
+    ):
+        """Row i of a CG start: iterate, diagonal, residual r = rhs - A guess,
+        first direction p = r, and the per-particle |r|^2, |rhs|^2."""
+        v[i] = guess
+        diag[i] = d
+        res[i] = r
+        direction[i] = r
+        res2[i] = wp.dot(r, r)
+        force2[i] = wp.dot(rhs, rhs)
+
+    @wp.func
     def advance(
         i: int,
         v: vec2,
@@ -202,23 +225,12 @@ def solve_kernels(scalar):
         i = wp.tid()
         zero = vec2(scalar(0.0), scalar(0.0))
         if skip(i, alive, trial_slot, trial_running) != 0:
-            v[i] = zero
-            res[i] = zero
-            direction[i] = zero
-            diag[i] = scalar(1.0)
-            res2[i] = scalar(0.0)
-            force2[i] = scalar(0.0)
+            start_cg_row(i, zero, scalar(1.0), zero, zero, v, diag, res, direction, res2, force2)
             return
         t = trial_slot[i]
         force, d, vsum = gather(i, x_in, v_prev, radius, alive, nbr, nbr_count, trial_g[t], trial_exit_half[t], trial_floor[t], m)
         vi = v_prev[i]
-        r = force - (d * vi - vsum)
-        v[i] = vi
-        diag[i] = d
-        res[i] = r
-        direction[i] = r
-        res2[i] = wp.dot(r, r)
-        force2[i] = wp.dot(force, force)
+        start_cg_row(i, vi, d, force - (d * vi - vsum), force, v, diag, res, direction, res2, force2)
 
     @wp.kernel
     def cg_matvec(
@@ -365,24 +377,12 @@ def solve_kernels(scalar):
         i = wp.tid()
         zero = vec2(scalar(0.0), scalar(0.0))
         if skip(i, alive, trial_slot, trial_running) != 0:
-            dx[i] = zero
-            res[i] = zero
-            direction[i] = zero
-            diag[i] = scalar(1.0)
-            res2[i] = scalar(0.0)
-            force2[i] = scalar(0.0)
+            start_cg_row(i, zero, scalar(1.0), zero, zero, dx, diag, res, direction, res2, force2)
             return
         t = trial_slot[i]
         # M is linear: M (dt v) = dt (M v)
         force, d, mv = implicit_terms(i, x, v_guess, radius, alive, nbr, nbr_count, trial_g[t], trial_exit_half[t], trial_floor[t], dt, m)
-        rhs = dt * force
-        r = rhs - dt * mv
-        dx[i] = dt * v_guess[i]
-        diag[i] = d
-        res[i] = r
-        direction[i] = r
-        res2[i] = wp.dot(r, r)
-        force2[i] = wp.dot(rhs, rhs)
+        start_cg_row(i, dt * v_guess[i], d, dt * (force - mv), dt * force, dx, diag, res, direction, res2, force2)
 
     @wp.kernel
     def implicit_matvec(
