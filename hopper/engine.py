@@ -294,8 +294,9 @@ class Simulation:
         )
 
     def _conjugate_gradients(self, matvec, iterate) -> None:
-        """Per-trial CG on a system set up by a *_begin kernel (residual, direction,
-        per-particle |r|^2 in per_particle[0] and |rhs|^2 in per_particle[1]).
+        """Per-trial Jacobi-preconditioned CG on a system set up by a *_begin
+        kernel (residual, direction, per-particle r.D^-1 r in per_particle[0] and
+        rhs.D^-1 rhs in per_particle[1]).
 
         matvec(): launches A p -> a_dir, p . A p -> per_particle[1].  Each trial
         iterates until |r| <= tol |rhs| or max_cg_iter; trials stop independently
@@ -318,7 +319,8 @@ class Simulation:
             wp.launch(
                 k.cg_step,
                 dim=st.P,
-                inputs=[st.alive, st.trial_slot, self.cg_active, self.trial_res2, self.trial_p_a_p, self.direction, self.a_dir],
+                inputs=[st.alive, st.trial_slot, self.cg_active, self.trial_res2, self.trial_p_a_p, self.direction,
+                        self.a_dir, self.diag],
                 outputs=[iterate, self.res, res2],
             )
             self._sum_per_trial(res2, self.trial_new_res2)
@@ -333,7 +335,7 @@ class Simulation:
             wp.launch(
                 k.cg_new_direction,
                 dim=st.P,
-                inputs=[st.alive, st.trial_slot, self.cg_active, self.trial_beta, self.res],
+                inputs=[st.alive, st.trial_slot, self.cg_active, self.trial_beta, self.res, self.diag],
                 outputs=[self.direction],
             )
 
@@ -540,9 +542,18 @@ class Simulation:
             message = ""
             if code == UNSTABLE:
                 message = (
-                    f"integration blew up (non-finite or runaway velocity) with {self.tableau.name}, "
-                    f"solver {self.config.numerics.solver}, dt = {self.config.numerics.dt}: "
-                    "try a smaller --dt or the rk4 integrator"
+                    f"the integration blew up (a velocity became non-finite, or a particle moved more than half its "
+                    f"radius in one step) {t_settle[k] + t_end[k]:.4g} time units into the trial, with integrator "
+                    f"{self.tableau.name}"
+                    + (f", solver {self.config.numerics.solver}" if self.tableau.name != "implicit" else "")
+                    + f", dt = {self.config.numerics.dt:g}: "
+                    + (
+                        "the implicit step outran the motion it can follow; try a smaller --dt"
+                        if self.tableau.name == "implicit"
+                        else "dt is past this method's stability limit (measured: about 2.1 for euler and heun, 2.9 for "
+                        "rk4, 1.8-2.0 with the lagged solver on a settled pile; 0.69 and 0.96 for a lone small disk on a "
+                        "wall; docs/numerics.md); try a smaller --dt (the paper's is 0.1) or --integrator implicit"
+                    )
                 )
             elif cg_fail[k]:
                 message = f"conjugate gradients hit max_cg_iter in {int(cg_fail[k])} stages"

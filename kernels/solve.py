@@ -12,8 +12,9 @@ Laplacian of the viscous-coupling graph:
 Two ways to solve it:
 - lagged: one Jacobi sweep, v_i = (F_i + b sum_j v_j^prev) / (c R_i^2 + b n_i),
   neighbours' velocities from the previous stage (the 2017 reference code);
-- exact: conjugate gradients per trial, warm-started from the previous stage,
-  until |F - A v| <= tol |F| for that trial (the paper's model).
+- exact: Jacobi-preconditioned conjugate gradients per trial, warm-started
+  from the previous stage, until |F - A v| <= tol |F| for that trial, both norms
+  taken in the metric D^-1, D = diag(A) (the paper's model).
 
 Per-particle gathers over sorted neighbour lists, no float atomics: sums are
 reproducible run to run and independent of the batch.
@@ -89,9 +90,10 @@ def solve_kernels(scalar):
         dt: scalar,
         m: Model,
     ):
-        """Force F_i, diagonal c R_i^2 + b n_i, and row i of the linearly implicit
-        Euler matrix applied to u:  (M u)_i = ((C + bL) u)_i + dt (K u)_i,
-        K = radial contact and wall stiffness (see forces.contact_stiffness)."""
+        """Force F_i, diagonal c R_i^2 + b n_i (the Jacobi preconditioner), and row
+        i of the linearly implicit Euler matrix applied to u:
+        (M u)_i = ((C + bL) u)_i + dt (K u)_i, K = radial contact and wall
+        stiffness (see forces.contact_stiffness)."""
         xi = x[i]
         ri = radius[i]
         ui = u[i]
@@ -126,14 +128,16 @@ def solve_kernels(scalar):
         res2: wp.array(dtype=scalar),
         force2: wp.array(dtype=scalar),
     ):
-        """Row i of a CG start: iterate, diagonal, residual r = rhs - A guess,
-        first direction p = r, and the per-particle |r|^2, |rhs|^2."""
+        """Row i of a Jacobi-preconditioned CG start: iterate, diagonal d_i,
+        residual r = rhs - A guess, first direction p = z = r / d_i, and the
+        per-particle r.z and rhs.(rhs / d_i) (norms in the D^-1 metric)."""
         v[i] = guess
         diag[i] = d
         res[i] = r
-        direction[i] = r
-        res2[i] = wp.dot(r, r)
-        force2[i] = wp.dot(rhs, rhs)
+        z = r / d
+        direction[i] = z
+        res2[i] = wp.dot(r, z)
+        force2[i] = wp.dot(rhs, rhs) / d
 
     @wp.func
     def advance(
@@ -269,13 +273,14 @@ def solve_kernels(scalar):
         alive: wp.array(dtype=wp.int32),
         trial_slot: wp.array(dtype=wp.int32),
         cg_active: wp.array(dtype=wp.int32),
-        trial_res2: wp.array(dtype=scalar),  # (T,) sum |r|^2
+        trial_res2: wp.array(dtype=scalar),  # (T,) sum r . z
         trial_p_a_p: wp.array(dtype=scalar),  # (T,) sum p . A p
         direction: wp.array(dtype=vec2),
         a_dir: wp.array(dtype=vec2),
+        diag: wp.array(dtype=scalar),  # the Jacobi preconditioner D
         v: wp.array(dtype=vec2),  # in/out
         res: wp.array(dtype=vec2),  # in/out
-        res2: wp.array(dtype=scalar),  # out: new |r_i|^2
+        res2: wp.array(dtype=scalar),  # out: new r_i . z_i, z = D^-1 r
     ):
         i = wp.tid()
         t = trial_slot[i]
@@ -286,7 +291,7 @@ def solve_kernels(scalar):
         v[i] = v[i] + alpha * direction[i]
         r = res[i] - alpha * a_dir[i]
         res[i] = r
-        res2[i] = wp.dot(r, r)
+        res2[i] = wp.dot(r, r) / diag[i]
 
     @wp.kernel
     def cg_begin_trials(
@@ -342,13 +347,14 @@ def solve_kernels(scalar):
         cg_active: wp.array(dtype=wp.int32),
         trial_beta: wp.array(dtype=scalar),
         res: wp.array(dtype=vec2),
-        direction: wp.array(dtype=vec2),  # in/out: p = r + beta p
+        diag: wp.array(dtype=scalar),
+        direction: wp.array(dtype=vec2),  # in/out: p = D^-1 r + beta p
     ):
         i = wp.tid()
         t = trial_slot[i]
         if alive[i] == 0 or cg_active[t] == 0:
             return
-        direction[i] = res[i] + trial_beta[t] * direction[i]
+        direction[i] = res[i] / diag[i] + trial_beta[t] * direction[i]
 
     @wp.kernel
     def implicit_begin(
