@@ -1,4 +1,4 @@
-"""`hopper bench`: speed (and, later, accuracy) benchmarks."""
+"""`hopper bench`: speed, accuracy and stability benchmarks."""
 
 from __future__ import annotations
 
@@ -98,6 +98,150 @@ def scaling(
     out.mkdir(parents=True, exist_ok=True)
     (out / "bench_scaling.json").write_text(json.dumps(rows, indent=2))
     console.print(f"wrote {out / 'bench_scaling.json'}")
+
+
+@bench_app.command("accuracy")
+@user_errors
+def accuracy(
+    device: str = typer.Option("cpu", "--device", "-d", help="cpu, cuda or cuda:k."),
+    particles: int = typer.Option(60, "--particles", "-n", help="Particles per trial."),
+    g: float = typer.Option(0.05, "--g", "-g", help="Gravity g/F0."),
+    w_over_d: float = typer.Option(0.9, "--w-over-d", "-w", help="Exit width in mean diameters."),
+    half_width: float = typer.Option(8.0, "--half-width", help="Side walls at x = +-X [<R>]."),
+    seeds: int = typer.Option(16, "--seeds", help="Seeds of the campaign (statistics); 0: no campaign."),
+    trajectory_seeds: int = typer.Option(4, "--trajectory-seeds", help="Seeds of the trajectory comparison."),
+    trajectory_time: float = typer.Option(100.0, "--trajectory-time", help="Length of the compared trajectory [b<R>/F0]."),
+    methods: str = typer.Option("", "--methods", "-m",
+                                help="Comma-separated integrator:dt[:solver[:tol[:precision]]] (e.g. rk4:0.1,rk4:0.1:lagged,implicit:1); "
+                                     "empty: the built-in set."),  # fmt: skip
+    campaign_methods: str = typer.Option("", "--campaign-methods",
+                                         help="Which methods also run the campaign: 'all', or a list like --methods; "
+                                              "empty: all of --methods if given, else a key subset of the built-in set."),  # fmt: skip
+    reference: str = typer.Option("rk4:0.00625:exact:1e-12", "--reference", help="Reference of the trajectory error."),
+    campaign_reference: str = typer.Option("rk4:0.05:exact:1e-10", "--campaign-reference", help="Reference of the statistics."),
+    max_time: float = typer.Option(30000.0, "--max-time", help="Simulated time budget per trial after opening."),
+    workers: int = typer.Option(0, "--workers", help="Worker processes [0: one per core]."),
+    out: Path = typer.Option(Path("bench"), "--out", "-o", help="Folder for bench_accuracy.json and bench_accuracy.png."),
+) -> None:
+    """Error against a converged reference (one short trajectory; a small campaign's
+    P_clog, mean n at clog and arch size) against wall time and force evaluations."""
+    import math
+    import os
+
+    from hopper.accuracy import BenchSetting, Method, accuracy_suite, default_methods, key_campaign_methods, write_accuracy_report
+    from hopper.campaign import git_commit
+    from hopper.engine import resolve_device
+
+    dev = resolve_device(device)
+    if particles < 2:
+        raise fail(f"--particles must be at least 2, got {particles}")
+    if seeds < 0 or trajectory_seeds < 1:
+        raise fail("--seeds must be >= 0 and --trajectory-seeds >= 1")
+    if not (trajectory_time > 0 and math.isfinite(trajectory_time)):
+        raise fail(f"--trajectory-time must be positive, got {trajectory_time}")
+    given = [Method.parse(m) for m in methods.split(",") if m.strip()]
+    method_list = given or default_methods()
+    if campaign_methods.strip() == "all":
+        camp_list = method_list
+    elif campaign_methods.strip():
+        camp_list = [Method.parse(m) for m in campaign_methods.split(",") if m.strip()]
+        missing = [m.label for m in camp_list if m not in method_list]
+        if missing:
+            raise fail(f"--campaign-methods must be among the methods compared; not there: {', '.join(missing)}")
+    else:
+        camp_list = given or [m for m in key_campaign_methods() if m in method_list]
+    for m in method_list:
+        steps = trajectory_time / m.dt
+        if abs(steps - round(steps)) > 1e-6 * steps:
+            raise fail(f"--trajectory-time {trajectory_time:g} is not a whole number of steps of {m.label}")
+    setting = BenchSetting(particles, g, w_over_d, half_width, max(seeds, 1), trajectory_seeds, trajectory_time, device,
+                           seeds > 0, max_time)  # fmt: skip
+    report = accuracy_suite(setting, method_list, Method.parse(reference), Method.parse(campaign_reference),
+                            workers or os.cpu_count() or 1, lambda line: console.print(line, highlight=False), camp_list)  # fmt: skip
+    json_path, png_path = write_accuracy_report(report, out, git_commit(), dev.name)
+    table = Table(title=f"hopper bench accuracy ({dev.name}; N={particles}, g={g:g}, w/d={w_over_d:g})")
+    for col in ("method", "traj. error", "wall s", "force evals", "CG iters", "P_clog (95%)", "mean n (SE)", "same outcome", "within bars", "Pareto"):
+        table.add_column(col, justify="right")
+
+    def fmt(x, spec):
+        return "-" if x is None or not math.isfinite(x) else format(x, spec)
+
+    for r in report["rows"]:
+        t, c = r["trajectory"], r.get("campaign", {})
+        p = ""
+        if "statistics" in c:
+            st, cmp = c["statistics"], c["comparison"]
+            lo, hi = st["p_clog_ci95"]
+            p = f"{fmt(st['p_clog'], '.2f')} ({fmt(lo, '.2f')}-{fmt(hi, '.2f')})"
+            n = f"{fmt(st['mean_n_clog'], '.1f')} ({fmt(st['se_n_clog'], '.1f')})"
+            same, within = fmt(cmp["same_outcome_fraction"], ".2f"), "yes" if cmp["within_error_bars"] else "NO"
+            wall = f"{t['wall_s']:.2f} / {c['wall_s']:.1f}"
+        else:
+            n, same, within = "-", "-", c.get("status", "-")
+            wall = f"{t['wall_s']:.2f}"
+        pareto = ("traj" if t.get("pareto_wall") else "") + (" camp" if c.get("pareto_wall") else "")
+        table.add_row(r["label"], fmt(t["max_error"], ".2e") if t["status"] == "ok" else t["status"], wall,
+                      str(t["force_evals"]), str(t["cg_iters"]), p, n, same, within, pareto)  # fmt: skip
+    console.print(table)
+    console.print("wall s: trajectory / campaign; force evals and CG iterations of the trajectory")
+    console.print(f"wrote {json_path} and {png_path}")
+
+
+@bench_app.command("stability")
+@user_errors
+def stability(
+    particles: int = typer.Option(100, "--particles", "-n", help="Particles in the settled pile."),
+    g: float = typer.Option(0.02, "--g", "-g", help="Gravity g/F0 of the pile."),
+    steps: int = typer.Option(1000, "--steps", help="Steps per stability probe."),
+    float32: bool = typer.Option(True, "--float32/--no-float32", help="Also measure float32's speed floor."),
+    out: Path = typer.Option(Path("bench"), "--out", "-o", help="Folder for bench_stability.json."),
+) -> None:
+    """Convergence orders on a smooth scene, the largest stable dt of every method
+    on a settled pile and on a lone small particle, and float32's speed floor (CPU)."""
+    import json
+
+    from hopper.accuracy import INTEGRATORS, _json_safe, convergence, float32_floor, stability_table
+    from hopper.campaign import git_commit
+
+    if particles < 2 or steps < 10:
+        raise fail("--particles must be >= 2 and --steps >= 10")
+    doc: dict = {"commit": git_commit(), "convergence": []}
+    table = Table(title="convergence on the smooth scene (error at t = 2 against dt/64 of the same method)")
+    for col in ("integrator", "solver", "errors at dt = 0.2, 0.1, 0.05, 0.025", "slope", "slope vs exact solution"):
+        table.add_column(col, justify="right")
+    for integ in INTEGRATORS:
+        for solver in ("exact", "lagged") if integ != "implicit" else ("exact",):
+            c = convergence(integ, solver)
+            e = convergence(integ, solver, against="exact")
+            doc["convergence"] += [c, e]
+            table.add_row(integ, solver, " ".join(f"{x:.2e}" for x in c["errors"]), f"{c['slope']:.2f}", f"{e['slope']:.2f}")
+    console.print(table)
+    stab = stability_table(n=particles, g=g, steps=steps, progress=lambda row: console.print(f"{row['integrator']} {row['solver']}: done"))
+    doc["stability"] = stab
+    table = Table(title=f"largest stable dt: settled pile (N={particles}, g={g:g}, lambda={stab['pile']['rate']:.3f}) "
+                        f"and a lone R=0.7 disk on the floor (lambda={stab['lone']['rate']:.3f})")  # fmt: skip
+    for col in ("method", "pile: linear", "pile: stable", "pile: engine stops", "lone: linear", "lone: stable", "lone: engine stops"):
+        table.add_column(col, justify="right")
+
+    def f(x):
+        return "-" if x is None else f"{x:.3g}"
+
+    for r in stab["rows"]:
+        p, l = r["pile"], r["lone"]
+        table.add_row(f"{r['integrator']} {r['solver']}", f(p["linear_dt"]), f(p["stable_dt"]), f(p["flagged_dt"]),
+                      f(l["linear_dt"]), f(l["stable_dt"]), f(l["flagged_dt"]))  # fmt: skip
+    console.print(table)
+    if float32:
+        fl = float32_floor()
+        doc["float32"] = fl
+        console.print(
+            f"float32 floor (pile of {fl['n']} at rest, g={fl['g']:g}, dt={fl['dt']:g}): max|v|/g = "
+            f"{fl['float32_from_fill_final']:.2e} from the fill, {fl['float32_from_equilibrium_final']:.2e} from a float64 "
+            f"equilibrium; float64 reaches {fl['float64_final']:.2e} (and keeps decaying)"
+        )
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "bench_stability.json").write_text(json.dumps(_json_safe(doc), indent=2))
+    console.print(f"wrote {out / 'bench_stability.json'}")
 
 
 def register(app: typer.Typer) -> None:

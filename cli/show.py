@@ -1,4 +1,5 @@
-"""`hopper show FILE --trial K`: picture of a trial's final state, arch highlighted."""
+"""`hopper show FILE --trial K`: picture of a trial's final state, arch highlighted;
+with --movie, an animation of the trial's stored frames."""
 
 from __future__ import annotations
 
@@ -19,9 +20,13 @@ def show(
     file: Path = typer.Argument(..., help="Campaign archive (.h5)."),
     trial: int = typer.Option(..., "--trial", "-k", help="Trial index, 0 to n_trials - 1 (see hopper info)."),
     out: Path | None = typer.Option(
-        None, "--out", "-o", help="Output PNG (a PDF is written beside it); default FILESTEM_trialK.png here."
+        None, "--out", "-o",
+        help="Output PNG (a PDF is written beside it); default FILESTEM_trialK.png here. "
+        "With --movie: a .gif or .mp4 (needs ffmpeg); default FILESTEM_trialK.gif.",
     ),
-    movie: bool = typer.Option(False, "--movie", help="Animate the trial's stored frames to GIF/MP4 instead."),
+    movie: bool = typer.Option(
+        False, "--movie", help="Animate the trial's stored frames (hopper sim --save-every N) to GIF/MP4 instead."
+    ),
     forces: bool = typer.Option(True, "--forces/--no-forces", help="Draw contact forces as lines."),
 ) -> None:
     """Draw the hopper walls and the particles at the end of a trial, the clogging
@@ -38,7 +43,7 @@ def show(
 def show_trial(campaign: Campaign, k: int, out: Path | None, movie: bool = False, forces: bool = True) -> list[Path]:
     """Render trial k of a loaded campaign; return the files written.
 
-    Raises UserError for a trial index out of range, or for --movie on an archive
+    Raises UserError for a trial index out of range, or for --movie on a trial
     without frames.  When the archive stores no arch for a clogged trial (an
     archive written before arches were stored), the arch is found anew from the
     final state.
@@ -50,7 +55,7 @@ def show_trial(campaign: Campaign, k: int, out: Path | None, movie: bool = False
     if not 0 <= k < n:
         raise UserError(f"trial {k} is out of range: {campaign.path} holds {n} trial(s), 0 to {n - 1}")
     if movie:
-        raise UserError(NO_FRAMES)
+        return [show_movie(campaign, k, out)]
     cfg = campaign.config_of(k)
     geometry = HopperGeometry.from_scene(cfg.scene)
     ids, positions, radii = campaign.final_state(k)
@@ -73,6 +78,40 @@ def show_trial(campaign: Campaign, k: int, out: Path | None, movie: bool = False
     )
     target = out if out is not None else Path(f"{Path(campaign.path).stem}_trial{k}.png")
     return list(save_trial_picture(target, geometry, positions, radii, arch, title, forces, cfg.physics.wall_law))
+
+
+def show_movie(campaign: Campaign, k: int, out: Path | None) -> Path:
+    """Animate trial k's stored frames (the radii stored with them) to `out`
+    (.gif, or .mp4 with ffmpeg; default FILESTEM_trialK.gif here); return it.
+
+    Raises UserError when the trial has no frames or the movie cannot be written.
+    """
+    from hopper.render import render_movie
+
+    positions, steps = campaign.frames(k)
+    if len(steps) == 0:
+        with_frames = np.flatnonzero(campaign.trials["n_frames"] > 0)
+        if len(with_frames) == 0:
+            raise UserError(NO_FRAMES)
+        listed = ", ".join(str(i) for i in with_frames[:10]) + (", ..." if len(with_frames) > 10 else "")
+        raise UserError(f"trial {k} of {campaign.path} holds no frames; trials with frames: {listed}")
+    cfg = campaign.config_of(k)
+    dt, t_settle = cfg.numerics.dt, float(campaign.trials["t_settle"][k])
+    labels = []
+    for step in steps.tolist():
+        t = step * dt
+        labels.append(f"settling, t = {t:.4g}" if t <= t_settle + 0.5 * dt else f"t = {t - t_settle:.4g} after opening")
+    title = (
+        f"trial {k}: {campaign.trials['outcome'][k]}, w/d = {cfg.scene.w_over_d:g}, g = {cfg.physics.g:g}, "
+        f"seed {int(campaign.trials['seed'][k])}"
+    )
+    target = out if out is not None else Path(f"{Path(campaign.path).stem}_trial{k}.gif")
+    try:
+        return render_movie(
+            positions, campaign.frame_radii(k), HopperGeometry.from_scene(cfg.scene), target, labels=labels, title=title
+        )
+    except (ValueError, RuntimeError, OSError) as exc:
+        raise UserError(f"cannot write the movie {target}: {' '.join(str(exc).split())}") from None
 
 
 def register(app: typer.Typer) -> None:

@@ -94,6 +94,11 @@ def sim(
     wall_angle: Optional[float] = typer.Option(None, "--wall-angle", help="Slanted walls' angle from the horizontal [degrees] [34]."),
     workers: int = typer.Option(0, "--workers", help="CPU worker processes [0: one per core]."),
     batch: Optional[int] = typer.Option(None, "--batch", help="Trials per launch [CPU: 1, CUDA: all]."),
+    save_every: Optional[int] = typer.Option(
+        None, "--save-every",
+        help="Store every particle's position every N steps, for `hopper show --movie` (default: none). "
+        "Large: n_frames x N x 8 bytes per trial (before gzip), and every later append copies the whole file.",
+    ),
 ) -> None:
     """Simulate trials of one condition (w/d, g) and archive every finished trial."""
     from hopper.archive import append_trials, open_archive
@@ -106,6 +111,8 @@ def sim(
         raise fail(f"--batch must be a positive integer, got {batch}")
     if workers < 0:
         raise fail(f"--workers must be >= 0, got {workers}")
+    if save_every is not None and save_every < 1:
+        raise fail(f"--save-every must be a positive number of steps, got {save_every}")
     if out.suffix not in (".h5", ".hdf5"):
         raise fail(f"--out must end in .h5 or .hdf5, got {out}")
     if not out.parent.exists():
@@ -130,7 +137,7 @@ def sim(
             done.extend(results)
             bar.advance(task, len(results))
 
-        summary = run_campaign(cfg, specs, device, n_workers, batch, out, prov, on_done)
+        summary = run_campaign(cfg, specs, device, n_workers, batch, out, prov, on_done, save_every=save_every)
     console.print(summary_table(summary.results, f"{out.name}: this run"))
     console.print(f"{len(summary.results)} trials appended to {out}")
     rate = summary.particle_steps / max(summary.wall_time, 1e-9)

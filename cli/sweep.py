@@ -105,30 +105,30 @@ def sweep_errors(command):
 @sweep_errors
 def sweep(
     config_file: Optional[Path] = typer.Option(None, "--config", "-c", help="TOML sweep file (see docs/campaigns.md); options given here override it."),
-    w_over_d: Optional[str] = typer.Option(None, "--w-over-d", "-w", help=f"Exit widths w/d: {LIST_HELP} [1.6]."),
-    g: Optional[str] = typer.Option(None, "--g", "-g", help=f"Gravities g/F0: {LIST_HELP} [0.01]."),
-    trials: Optional[int] = typer.Option(None, "--trials", "-t", help="Trials per condition [1]."),
-    seed: Optional[int] = typer.Option(None, "--seed", help="Campaign seed; each trial's seed derives from it and its condition (docs/campaigns.md) [0]."),
-    out: Optional[str] = typer.Option(None, "--out", "-o", help="Campaign archive [sweep.h5]; with archive axes one file per value, e.g. sweep_N800.h5."),
+    w_over_d: Optional[str] = typer.Option(None, "--w-over-d", "-w", help=f"Exit widths w/d: {LIST_HELP} (default 1.6)."),
+    g: Optional[str] = typer.Option(None, "--g", "-g", help=f"Gravities g/F0: {LIST_HELP} (default 0.01)."),
+    trials: Optional[int] = typer.Option(None, "--trials", "-t", help="Trials per condition (default 1)."),
+    seed: Optional[int] = typer.Option(None, "--seed", help="Campaign seed; each trial's seed derives from it and its condition (docs/campaigns.md) (default 0)."),
+    out: Optional[str] = typer.Option(None, "--out", "-o", help="Campaign archive (default sweep.h5); with archive axes one file per value, e.g. sweep_N800.h5."),
     resume: bool = typer.Option(False, "--resume", help="Continue the sweep in --out: merge leftover shards, run only the missing trials."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Print the plan (archives, trials done and to run) and exit."),
-    preset_name: Optional[str] = typer.Option(None, "--preset", help="paper or weeks2017 [paper]; several: one archive each."),
-    particles: Optional[str] = typer.Option(None, "--particles", "-n", help="Particles per trial [preset: 800]; several: one archive each."),
-    dt: Optional[str] = typer.Option(None, "--dt", help="Time step [b<R>/F0] [preset: 0.1]; several: one archive each."),
+    preset_name: Optional[str] = typer.Option(None, "--preset", help="paper or weeks2017 (default paper); several: one archive each."),
+    particles: Optional[str] = typer.Option(None, "--particles", "-n", help="Particles per trial (preset: 800); several: one archive each."),
+    dt: Optional[str] = typer.Option(None, "--dt", help="Time step in b<R>/F0 (preset: 0.1); several: one archive each."),
     solver: Optional[str] = typer.Option(None, "--solver", help="exact or lagged; several: one archive each."),
-    integrator: Optional[str] = typer.Option(None, "--integrator", help="Integrator [preset: rk4]; several: one archive each."),
-    precision: Optional[str] = typer.Option(None, "--precision", help="float64 or float32 [float64]; several: one archive each."),
-    tol: Optional[str] = typer.Option(None, "--tol", help="Relative residual of the exact solve [1e-8]."),
-    max_time: Optional[str] = typer.Option(None, "--max-time", help="Simulated time budget after opening [1e4/g]; past it: timeout."),
-    half_width: Optional[str] = typer.Option(None, "--half-width", help="Side walls at x = +-X [<R>] [preset: 30]; 'none': no side walls."),
-    wall_angle: Optional[str] = typer.Option(None, "--wall-angle", help="Slanted walls' angle from the horizontal [degrees] [34]."),
+    integrator: Optional[str] = typer.Option(None, "--integrator", help="Integrator (preset: rk4); several: one archive each."),
+    precision: Optional[str] = typer.Option(None, "--precision", help="float64 or float32 (default float64); several: one archive each."),
+    tol: Optional[str] = typer.Option(None, "--tol", help="Relative residual of the exact solve (default 1e-8)."),
+    max_time: Optional[str] = typer.Option(None, "--max-time", help="Simulated time budget after opening (default 1e4/g); past it: timeout."),
+    half_width: Optional[str] = typer.Option(None, "--half-width", help="Side walls at x = +-X in <R> (preset: 30); 'none': no side walls."),
+    wall_angle: Optional[str] = typer.Option(None, "--wall-angle", help="Slanted walls' angle from the horizontal in degrees (default 34)."),
     set_values: Optional[List[str]] = typer.Option(None, "--set", help="Any configuration field: section.field=VALUES, e.g. protocol.clog_speed=1e-9 (repeatable)."),
     device: str = typer.Option("cpu", "--device", "-d", help="cpu, cuda, cuda:k, or auto (each worker its GPU if it has one, else cpu)."),
-    workers: int = typer.Option(0, "--workers", help="Worker processes (processes executor, Dask LocalCluster) [0: one per core]."),
-    batch: Optional[int] = typer.Option(None, "--batch", help="Seeds per task [cpu: 1, cuda: a condition's missing trials up to 4096, auto: 64]."),
-    executor: str = typer.Option("auto", "--executor", help="auto, inline, processes or dask [auto: dask with --scheduler, else inline for one worker or CUDA, else processes]."),
+    workers: int = typer.Option(0, "--workers", help="Worker processes (processes executor, Dask LocalCluster) (0: one per core)."),
+    batch: Optional[int] = typer.Option(None, "--batch", help="Seeds per task (cpu: 1, cuda: a condition's missing trials up to 4096, auto: 64)."),
+    executor: str = typer.Option("auto", "--executor", help="auto, inline, processes or dask (default auto: dask with --scheduler, else inline for one worker or CUDA, else processes)."),
     scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Address of a Dask scheduler (tcp://host:8786): run the tasks on its workers."),
-    shard_dir: Optional[Path] = typer.Option(None, "--shard-dir", help="Where workers write shards [beside the archive]; must be shared by the client and every worker."),
+    shard_dir: Optional[Path] = typer.Option(None, "--shard-dir", help="Where workers write shards (default beside the archive); must be shared by the client and every worker."),
 ) -> None:
     """Sweep a grid of w/d x g (and other axes) with TRIALS trials per point; crash-safe and resumable."""
     from hopper.sweep import plan_campaigns, run_sweep, survey
@@ -177,7 +177,9 @@ def sweep(
     from hopper.cli.sim import summary_table
 
     for o in summary.campaigns:
-        console.print(summary_table(_archive_rows(o, spec), f"{o.plan.path.name}: this sweep's trials"))
+        rows = _archive_rows(o, spec)
+        if rows:
+            console.print(summary_table(rows, f"{o.plan.path.name}: this sweep's trials"))
         note = f"; {o.extra} other trials in the file" if o.extra else ""
         console.print(f"{o.plan.path}: {o.present_after} of {o.planned} planned trials ({o.ran} run now{note})", highlight=False)
         for bad in o.bad_shards:

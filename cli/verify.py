@@ -19,8 +19,8 @@ on a machine without CUDA)."""
 @user_errors
 def verify(
     file: Path = typer.Argument(..., help="Campaign archive (.h5)."),
-    trial: Optional[List[int]] = typer.Option(None, "--trial", "-k", help="Trial index to replay (repeatable; negative counts from the end) [all]."),
-    workers: int = typer.Option(1, "--workers", help="Worker processes for CPU trials [1; 0: one per core]."),
+    trial: Optional[List[int]] = typer.Option(None, "--trial", "-k", help="Trial index to replay (repeatable; negative counts from the end) (default: all)."),
+    workers: int = typer.Option(1, "--workers", help="Worker processes for CPU trials (default 1; 0: one per core)."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="Print only mismatches, skips and the verdict."),
 ) -> None:
     """Replay recorded trials from the archive's configuration and seeds on the recorded

@@ -45,10 +45,12 @@ LIFT = 1.0
 """[<R>] Opened piles are lifted by this much so that no disk touches the floor at
 the first step (bottom disks rest on the floor with overlap < 0.1 <R>)."""
 
-CHATTER_SPEED = 1.0
-"""A settled pile is called unstable once max |v| / g exceeds this: under the true
-dynamics its speeds only decay (from ~0.02 g), so speeds of the order of the
-free-fall speed are the method's own oscillation (bounded chatter)."""
+REST_GROWTH = 2.0
+"""A state near rest is called unstable under a method once, after the probe's
+steps, the model's speed max |v(x)| exceeds REST_GROWTH times its value at the
+start (or REST_FLOOR g, whichever is larger): under the true dynamics it only
+decays."""
+REST_FLOOR = 1e-6
 
 
 # -- methods -------------------------------------------------------------------------
@@ -123,13 +125,25 @@ def default_methods() -> list[Method]:
     ms += [Method("rk4", 0.1, "lagged"), Method("rk4", 0.2, "lagged"), Method("heun", 0.1, "lagged"), Method("euler", 0.1, "lagged")]
     ms += [Method("rk4", 0.1, tol=1e-6, precision="float32")]
     if "implicit" in INTEGRATORS:
-        ms += [Method("implicit", dt) for dt in (0.1, 0.3, 1.0, 3.0)]
+        ms += [Method("implicit", dt) for dt in (0.1, 0.5, 1.0, 2.0, 5.0)]
+    return ms
+
+
+def key_campaign_methods() -> list[Method]:
+    """The subset of default_methods() that `hopper bench accuracy` runs as a
+    campaign by default (a campaign of 16 trials of 60 disks costs 1-10 CPU
+    minutes per method at dt ~ 0.1: clogs take ~7000 time units to reach the
+    paper's 1e-10)."""
+    ms = [Method("rk4", 0.1), Method("rk4", 0.4), Method("rk4", 0.1, tol=1e-4), Method("heun", 0.1), Method("euler", 0.05)]
+    ms += [Method("rk4", 0.1, "lagged"), Method("rk4", 0.1, tol=1e-6, precision="float32")]
+    if "implicit" in INTEGRATORS:
+        ms += [Method("implicit", 0.5), Method("implicit", 1.0)]
     return ms
 
 
 REFERENCE = Method("rk4", 0.00625, "exact", 1e-12)
 """The converged reference of the trajectory error (dt/16 of the paper's 0.1)."""
-CAMPAIGN_REFERENCE = Method("rk4", 0.025, "exact", 1e-12)
+CAMPAIGN_REFERENCE = Method("rk4", 0.05, "exact", 1e-10)
 """The reference of the statistics (their error bars dwarf its own error)."""
 
 
@@ -237,22 +251,29 @@ PILE_N, PILE_G, PILE_X, PILE_W = 100, 0.02, 9.0, 1.6
 
 
 @functools.lru_cache(maxsize=8)
-def settled_pile(n: int = PILE_N, g: float = PILE_G, half_width: float = PILE_X, seed: int = 1, w_over_d: float = PILE_W, extra_time: float = 200.0):
-    """(positions (n, 2), radii (n,)) float64 of a pile settled on the temporary floor:
-    the seeded fill, RK4 dt = 0.1 exact, run until max |v_y| / g < 0.01 (the
-    protocol's opening criterion) and `extra_time` longer, the floor kept on."""
-    cfg = Method("rk4", 0.1, "exact", 1e-10).configure(scene_config(n, half_width, settle_speed=1e-300))
+def settled_pile(n: int = PILE_N, g: float = PILE_G, half_width: float = PILE_X, seed: int = 1, w_over_d: float = PILE_W):
+    """(positions (n, 2), radii (n,)) float64 of a pile at rest on the temporary floor:
+    the seeded fill, settled until max |v_y| / g < 0.01 (the protocol's opening
+    criterion), then relaxed to equilibrium (max |v(x)| / g ~ 1e-13) by the
+    implicit integrator at dt = 5 (its fixed points are the model's equilibria).
+    Without the implicit integrator: RK4 dt = 0.1 for 5000 time units."""
+    implicit = "implicit" in INTEGRATORS
+    first = Method("implicit", 1.0) if implicit else Method("rk4", 0.1, "exact", 1e-10)
+    cfg = first.configure(scene_config(n, half_width, settle_speed=1e-300))
     sim = Simulation(cfg, [TrialSpec(w_over_d, g, seed)], "cpu")
     t, limit = 0.0, 1e4 / g
     while t < limit:
         sim.run(max_steps=200)
-        t += 20.0
+        t += 200 * first.dt
         if np.abs(sim.state.v_step.numpy()[:, 1]).max() / g < 0.01:
             break
-    sim.run(max_steps=int(round(extra_time / 0.1)))
+    positions = sim.state.x.numpy().astype(np.float64)
+    radii = sim.initial_radii[0].copy()
+    relax = Method("implicit", 5.0) if implicit else Method("rk4", 0.1, "exact", 1e-10)
+    sim = _simulation(_loose_clog(relax.configure(cfg)), positions, radii, w_over_d, g)
+    sim.run(max_steps=1000 if implicit else 50000)
     positions = sim.state.x.numpy().astype(np.float64)
     positions.setflags(write=False)
-    radii = sim.initial_radii[0].copy()
     radii.setflags(write=False)
     return positions, radii
 
@@ -293,12 +314,14 @@ def true_speed(positions, radii, g: float, half_width: float, w_over_d: float = 
     return np.linalg.norm(_simulation(cfg, positions, radii, w_over_d, g).stage_velocity(), axis=1)
 
 
-def stability_probe(method: Method, positions, radii, g: float, half_width: float, steps: int, w_over_d: float = PILE_W) -> dict:
-    """Run `steps` steps from a floor-supported state; report whether the engine
-    stopped the trial (flagged) and, if not, whether the end state is at rest.
+def stability_probe(
+    method: Method, positions, radii, g: float, half_width: float, steps: int, limit: float, w_over_d: float = PILE_W
+) -> dict:
+    """Run `steps` steps from a floor-supported state near rest; report whether the
+    engine stopped the trial (flagged) and, if not, whether the end state is at rest.
 
-    At rest means the model's own velocity at the final positions (exact solve, not
-    the integrator's step) is below CHATTER_SPEED g.  The integrator's mean step
+    At rest means the model's own speed at the final positions (exact solve, not
+    the integrator's step), max |v(x)| / g, is below `limit`.  The integrator's mean step
     velocity is not enough: past the stability limit an explicit method may
     oscillate (bounded chatter) or sit on a spurious fixed point of its step map,
     sum_s b_s k_s = 0 with k_1 = v(x) far from 0, which looks like a clog."""
@@ -308,7 +331,7 @@ def stability_probe(method: Method, positions, radii, g: float, half_width: floa
     flagged = res.outcome == "unstable"
     x = sim.state.x.numpy().astype(np.float64)
     speed = float(true_speed(x, radii, g, half_width, w_over_d).max() / g) if np.isfinite(x).all() else float("inf")
-    chatter = (not flagged) and not (speed < CHATTER_SPEED)
+    chatter = (not flagged) and not (speed < limit)
     return {
         "flagged": flagged,
         "chatter": chatter,
@@ -337,7 +360,7 @@ def bisect_dt(bad: Callable[[float], bool], lo: float, hi: float, rel: float = 0
     return (lo, hi)
 
 
-def lone_particle(radius: float = 0.7, g: float = PILE_G, offset: float = 0.02):
+def lone_particle(radius: float = 0.7, g: float = PILE_G, offset: float = 1e-4):
     """A single small disk on the floor (no neighbours: nothing damps it but the
     plate drag), pressed `offset` deeper than its equilibrium overlap.  The stiffest
     state of the model: decay rate F0 / (c R^3) (linear wall law)."""
@@ -370,13 +393,14 @@ def stability_table(
             row = {"integrator": integ, "solver": solver}
             for scene, (pos, rad), rate in (("pile", pile, lam), ("lone", lone, lam_lone)):
                 w = half_width if scene == "pile" else 12.0
+                limit = max(REST_GROWTH * float(true_speed(pos, rad, g, w).max()) / g, REST_FLOOR)
                 boundary = RK_STABILITY_BOUNDARY.get(integ)
                 linear = boundary / rate if boundary else None
                 hi = min(dt_max, 4 * linear) if linear else dt_max
                 lo = 0.05 * (linear or 1.0)
 
                 def probe(dt, pos=pos, rad=rad, w=w):
-                    return stability_probe(Method(integ, dt, solver), pos, rad, g, w, steps)
+                    return stability_probe(Method(integ, dt, solver), pos, rad, g, w, steps, limit)
 
                 cache: dict[float, dict] = {}
 
@@ -389,12 +413,17 @@ def stability_table(
                 _, flag_at = bisect_dt(lambda dt: result(dt)["flagged"], stable or lo, hi * 4, rel)
                 row[scene] = {
                     "rate": rate,
+                    "rest_limit_over_g": limit,
                     "linear_dt": linear,
                     "stable_dt": stable,
                     "unstable_dt": unstable,
                     "flagged_dt": flag_at,
                     "chatter_between": bool(unstable and (flag_at is None or flag_at > unstable * (1 + 2 * rel))),
                     "message_at_flag": result(flag_at)["message"] if flag_at else "",
+                    "above_stable": (
+                        {k: result(unstable)[k] for k in ("flagged", "max_speed_over_g", "step_speed_over_g", "spurious_rest")}
+                        if unstable else None
+                    ),
                 }
             rows.append(row)
             if progress is not None:
@@ -465,17 +494,27 @@ class BenchSetting:
     (a clog takes up to ~1e4 to reach max |v| / g < 1e-10 at g = 0.05)."""
 
 
+def settle_method(g: float) -> Method:
+    """How the bench settles its piles: RK4 dt = 0.1 for g >= 1e-2; below, where
+    settling takes ~1e3 / g, the implicit integrator at a step of 0.02 / g (a
+    falling disk moves 0.02 <R> a step)."""
+    if g >= 1e-2 or "implicit" not in INTEGRATORS:
+        return Method("rk4", 0.1, "exact", 1e-10)
+    return Method("implicit", 0.02 / g, "exact", 1e-10)
+
+
 def opened_piles(setting: BenchSetting, seeds: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
-    """(positions (S, N, 2), radii (S, N)): each seed's fill settled on the floor by
-    RK4 dt = 0.1 exact (until max |v_y| / g < 0.01, the opening criterion), then
+    """(positions (S, N, 2), radii (S, N)): each seed's fill settled on the floor
+    (by settle_method(g), until max |v_y| / g < 0.01, the opening criterion), then
     lifted by LIFT."""
-    cfg = Method("rk4", 0.1, "exact", 1e-10).configure(scene_config(setting.n_particles, setting.half_width, settle_speed=1e-300))
+    settle = settle_method(setting.g)
+    cfg = settle.configure(scene_config(setting.n_particles, setting.half_width, settle_speed=1e-300))
     sim = Simulation(cfg, [TrialSpec(setting.w_over_d, setting.g, int(s)) for s in seeds], setting.device)
     S, N = len(seeds), setting.n_particles
     t, limit = 0.0, 1e4 / setting.g
     while t < limit:
         sim.run(max_steps=200)
-        t += 20.0
+        t += 200 * settle.dt
         vy = np.abs(sim.state.v_step.numpy().astype(np.float64)[:, 1]).reshape(S, N)
         if vy.max() / setting.g < 0.01:
             break
@@ -495,6 +534,7 @@ def _costs(sim: Simulation, results) -> dict:
         "cg_iters": int(sum(r.cg_iters for r in results)),
         "steps": int(sum(r.steps for r in results)),
         "wall_s": float(sim.wall_time),
+        "sweeps": int(sum(r.force_evals + r.cg_iters for r in results)),
     }
 
 
@@ -679,10 +719,13 @@ def accuracy_suite(
     campaign_reference: Method = CAMPAIGN_REFERENCE,
     workers: int | None = None,
     progress: Callable[[str], None] | None = None,
+    campaign_methods: Sequence[Method] | None = None,
 ) -> dict:
-    """Run the trajectory and (optionally) the campaign comparison of every method
-    against the references.  Returns a JSON-able dict (see write_accuracy_report)."""
+    """Run the trajectory comparison of every method and the campaign comparison of
+    `campaign_methods` (default: all of `methods`) against the references.
+    Returns a JSON-able dict (see write_accuracy_report)."""
     methods = list(methods or default_methods())
+    in_campaign = set(methods if campaign_methods is None else campaign_methods)
     workers = workers or os.cpu_count() or 1
     say = progress or (lambda s: None)
     t_start = time.perf_counter()
@@ -716,13 +759,17 @@ def accuracy_suite(
                       "trajectory": {k: v for k, v in ref_traj.items() if k not in ("x", "alive", "outcomes")}},
     }  # fmt: skip
     if setting.campaign:
-        camp_jobs = [("campaign", setting, m, camp_piles, camp_seeds) for m in [campaign_reference, *methods]]
+        chosen = [m for m in methods if m in in_campaign]
+        camp_jobs = [("campaign", setting, m, camp_piles, camp_seeds) for m in [campaign_reference, *chosen]]
         camp = _map(_worker, camp_jobs, workers, report)
-        ref_camp, camp = camp[0], camp[1:]
+        ref_camp, camp = camp[0], dict(zip(chosen, camp[1:]))
         ref_stats = campaign_statistics(ref_camp["trials"])
         ref_camp["statistics"] = ref_stats
         out["campaign_reference"] = {"method": asdict(campaign_reference), "label": campaign_reference.label, **ref_camp}
-        for row, point in zip(rows, camp):
+        for row, m in zip(rows, methods):
+            if m not in camp:
+                continue
+            point = camp[m]
             if point["status"] == "refused":
                 row["campaign"] = point
                 continue
@@ -863,6 +910,10 @@ def write_accuracy_report(report: dict, out_dir, commit: str = "unknown", device
         ax.set_ylabel(ylabel)
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7, loc="best")
+    from matplotlib.ticker import NullFormatter
+
+    for ax in axes.flat:
+        ax.xaxis.set_minor_formatter(NullFormatter())
     fig.suptitle(
         f"hopper bench accuracy: N = {s['n_particles']}, g = {s['g']:g}, w/d = {s['w_over_d']:g}, "
         f"{s['trajectory_seeds']} trajectory seeds, {s['seeds'] if s['campaign'] else 0} campaign seeds; "

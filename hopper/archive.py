@@ -10,10 +10,12 @@ Writing (:func:`append_trials`) is crash-safe: the new version of the file is
 written beside the old one as ``path + ".tmp"``, fsynced and moved over the old one
 with :func:`os.replace`, so a process killed at any moment leaves the old file or
 the new file, never a mixture.  Each append costs O(file size) (the old file is
-copied); campaign files hold no trajectories and stay small.
+copied); campaign files stay small unless their trials stored frames (schema 1.1,
+``hopper sim --save-every``), which cost n_frames x N x 8 bytes per trial.
 
-Reading (:func:`open_archive`) validates the file and loads it into memory; every
-error is an :class:`ArchiveError` with a one-line message.
+Reading (:func:`open_archive`) validates the file and loads it into memory, except
+the frames' positions, which :meth:`Campaign.frames` reads on demand; every error
+is an :class:`ArchiveError` with a one-line message.
 """
 
 from __future__ import annotations
@@ -34,10 +36,13 @@ import numpy as np
 from hopper import __version__
 from hopper.config import Numerics, Physics, Protocol, Scene, SimConfig
 from hopper.outcomes import CLOGGED, DRAINED, TIMEOUT, UNSTABLE, TrialResult
+from hopper.scene import initial_state
 
-SCHEMA_VERSION = (1, 0)
+SCHEMA_VERSION = (1, 1)
 """(major, minor) of the layout written here.  Readers refuse another major
-version; a newer minor version only adds to the layout and reads fine."""
+version; a newer minor version only adds to the layout and reads fine.
+1.1 added the frames (:data:`FRAME_COLUMNS`, ``/particles/frames``); a 1.0 file
+reads as if no trial had frames, and the first append to it upgrades it to 1.1."""
 
 H5MD_VERSION = (1, 1)
 
@@ -76,6 +81,15 @@ INDEX_COLUMNS: dict[str, tuple[str, str]] = {
 }
 """Per-trial bookkeeping columns of ``/trials``: name -> (dtype, description)."""
 
+FRAME_COLUMNS: dict[str, tuple[str, str]] = {
+    "n_frames": ("<i4", "frames stored for the trial (0: none; hopper sim --save-every)"),
+    "frames_offset": ("<i8", "first row of the trial in /particles/frames/position and /step (n_frames rows)"),
+    "frame_radii_offset": ("<i8", "first row of the trial in /particles/frames/radius "
+                                  "(n_particles rows if n_frames > 0, else none)"),
+}
+"""Per-trial columns of ``/trials`` added by schema 1.1 (frames): name -> (dtype,
+description).  Reading a 1.0 file fills them with 0."""
+
 
 @dataclass(frozen=True)
 class _Ragged:
@@ -90,6 +104,20 @@ class _Ragged:
     count_column: str
     unit: str
     description: str
+    gate_column: str | None = None
+    """If set, a trial has count_column rows only where this column is > 0, else none."""
+    since_minor: int = 0
+    """The schema minor version that added the dataset (absent from older files)."""
+    lazy: bool = False
+    """Not loaded by open_archive; read on demand (the frames' positions)."""
+
+    def counts(self, trials: dict[str, np.ndarray]) -> np.ndarray:
+        count = trials[self.count_column].astype(np.int64)
+        return count if self.gate_column is None else np.where(trials[self.gate_column] > 0, count, 0)
+
+    def shape_of_row(self, n_particles: int) -> tuple[int, ...]:
+        """row_shape with -1 (one row per particle) replaced by n_particles."""
+        return tuple(n_particles if n == -1 else n for n in self.row_shape)
 
 
 _RAGGED = (
@@ -104,8 +132,19 @@ _RAGGED = (
             "their radii"),
     _Ragged("particles/arch/ids", "arch_ids", "<i4", (), "arch_offset", "arch_size", "",
             "ids of the clogging arch, lowest first from the left"),
+    _Ragged("particles/frames/position", "frames", "<f4", (-1, 2), "frames_offset", "n_frames", "<R>",
+            "centres (x, y) of every particle, in id order, at each stored frame; NaN: the particle "
+            "had left the computation", since_minor=1, lazy=True),
+    _Ragged("particles/frames/step", "frame_steps", "<i8", (), "frames_offset", "n_frames", "",
+            "the trial's integration step count (settling included) at each stored frame", since_minor=1),
+    _Ragged("particles/frames/radius", "", "<f8", (), "frame_radii_offset", "n_particles", "<R>",
+            "radii of every particle, in id order, for the trials with frames (drawn from the "
+            "configuration and seed when archived)", gate_column="n_frames", since_minor=1),
 )
 _RAGGED_BY_PATH = {spec.path: spec for spec in _RAGGED}
+_FRAME_RADII = "particles/frames/radius"
+_PARTICLE_GROUPS = ("particles/final", "particles/arch", "particles/frames")
+_POSITION_CHUNK_BYTES = 1 << 18  # target chunk size of /particles/frames/position
 
 _CHUNK_ROWS = 16384  # rows per chunk of the flat ragged datasets
 _MAX_COMPACT = 60000  # links/attributes a group keeps in its object header (see _group)
@@ -121,7 +160,8 @@ class ArchiveError(Exception):
 
 @dataclass(frozen=True, eq=False)
 class Campaign:
-    """A campaign archive loaded into memory (the file is closed).
+    """A campaign archive loaded into memory (the file is closed; the frames'
+    positions, the bulk of a file with frames, are read on demand by :meth:`frames`).
 
     Attributes:
         path: the file it was read from.
@@ -136,7 +176,8 @@ class Campaign:
         creator: H5MD creator, ``{"name": "hopper", "version": ...}``.
         author: H5MD author name.
         trials: the per-trial table, one 1-D array of length ``n_trials`` per
-            column (:data:`TRIAL_COLUMNS`, :data:`INDEX_COLUMNS` and any column a
+            column (:data:`TRIAL_COLUMNS`, :data:`INDEX_COLUMNS`,
+            :data:`FRAME_COLUMNS` (all 0 for a schema 1.0 file) and any column a
             newer minor version added); ``outcome`` is decoded to str (``<U8``).
     """
 
@@ -150,7 +191,8 @@ class Campaign:
     author: str
     trials: dict[str, np.ndarray] = field(repr=False)
     ragged: dict[str, np.ndarray] = field(repr=False)
-    """Flat ragged datasets by HDF5 path (e.g. ``observables/exit_times``)."""
+    """Flat ragged datasets by HDF5 path (e.g. ``observables/exit_times``), all but
+    ``particles/frames/position`` (see :meth:`frames`)."""
 
     @property
     def n_trials(self) -> int:
@@ -160,7 +202,10 @@ class Campaign:
         k = range(self.n_trials)[k]  # IndexError when out of range; negative k allowed
         spec = _RAGGED_BY_PATH[ragged_path]
         start = int(self.trials[spec.offset_column][k])
-        stop = start + int(self.trials[spec.count_column][k])
+        count = int(self.trials[spec.count_column][k])
+        if spec.gate_column is not None and int(self.trials[spec.gate_column][k]) <= 0:
+            count = 0
+        stop = start + count
         return self.ragged[ragged_path][start:stop].copy()
 
     def exit_times(self, k: int) -> np.ndarray:
@@ -182,16 +227,56 @@ class Campaign:
         """(arch_size,) int32: ids of trial k's clogging arch (empty: none)."""
         return self._rows(k, "particles/arch/ids")
 
+    def frames(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Trial k's stored frames: positions (n_frames, n_particles, 2) float32
+        [<R>] (every particle id, NaN once it had left the computation) and steps
+        (n_frames,) int64 (the trial's step count, settling included, at each
+        frame); n_frames = 0 when the trial stored none.
+
+        The positions are read from the file now (``self.path``), not at open.
+        """
+        k = range(self.n_trials)[k]
+        steps = self._rows(k, "particles/frames/step")
+        n_particles = int(self.trials["n_particles"][k])
+        if len(steps) == 0:
+            return np.zeros((0, n_particles, 2), dtype=np.float32), steps
+        start, stop = int(self.trials["frames_offset"][k]), int(self.trials["frames_offset"][k]) + len(steps)
+        try:
+            with h5py.File(self.path, "r") as f:
+                ds = f["particles/frames/position"]
+                if (
+                    ds.shape[0] < stop
+                    or ds.shape[1:] != (n_particles, 2)
+                    or len(f["trials/seed"]) <= k
+                    or int(f["trials/seed"][k]) != int(self.trials["seed"][k])
+                    or not np.array_equal(f["particles/frames/step"][start:stop], steps)
+                ):
+                    raise ArchiveError(f"archive {self.path} changed since it was opened; open it again")
+                positions = ds[start:stop]
+        except ArchiveError:
+            raise
+        except (OSError, RuntimeError, KeyError, ValueError) as exc:
+            raise ArchiveError(f"archive {self.path} is corrupted: {_one_line(exc)}") from exc
+        return positions.astype(np.float32, copy=False), steps
+
+    def frame_radii(self, k: int) -> np.ndarray:
+        """(n_particles,) float64 [<R>]: radius of every particle id of trial k,
+        stored with its frames (the rows of :meth:`frames`); empty when the trial
+        stored no frames."""
+        return self._rows(k, _FRAME_RADII)
+
     def config_of(self, k: int) -> SimConfig:
         """The full configuration trial k ran with (base config at its condition)."""
         k = range(self.n_trials)[k]
         return self.config.with_condition(float(self.trials["w_over_d"][k]), float(self.trials["g"][k]))
 
     def result(self, k: int) -> TrialResult:
-        """Trial k as the engine produced it (``message`` is empty)."""
+        """Trial k as the engine produced it (``message`` is empty; ``frames`` and
+        ``frame_steps`` as :meth:`frames` returns them, read from the file)."""
         k = range(self.n_trials)[k]
         t = self.trials
         ids, positions, radii = self.final_state(k)
+        frames, frame_steps = self.frames(k)
         return TrialResult(
             seed=int(t["seed"][k]),
             w_over_d=float(t["w_over_d"][k]),
@@ -211,6 +296,8 @@ class Campaign:
             final_positions=positions,
             final_radii=radii,
             arch_ids=self.arch_ids(k),
+            frames=frames,
+            frame_steps=frame_steps,
         )
 
     def conditions(self) -> list[dict[str, Any]]:
@@ -309,10 +396,12 @@ def _read(f: h5py.File, path: str) -> Campaign:
             raise ArchiveError(f"archive {path} is missing the required group /{group}")
     if "config_json" not in hopper.attrs:
         raise ArchiveError(f"archive {path} is missing the required attribute /hopper config_json")
-    for name in (*TRIAL_COLUMNS, *INDEX_COLUMNS):
+    required_columns = (*TRIAL_COLUMNS, *INDEX_COLUMNS, *(FRAME_COLUMNS if minor >= 1 else ()))
+    for name in required_columns:
         if not isinstance(f["trials"].get(name), h5py.Dataset):
             raise ArchiveError(f"archive {path} is missing the required dataset /trials/{name}")
-    for spec in _RAGGED:
+    present = [spec for spec in _RAGGED if spec.since_minor <= minor]
+    for spec in present:
         if not isinstance(f.get(spec.path), h5py.Dataset):
             raise ArchiveError(f"archive {path} is missing the required dataset /{spec.path}")
 
@@ -330,15 +419,31 @@ def _read(f: h5py.File, path: str) -> Campaign:
     if len(lengths) != 1:
         raise ArchiveError(f"archive {path} is inconsistent: /trials columns differ in length")
     trials["outcome"] = trials["outcome"].astype("U8")
+    if minor < 1:  # schema 1.0: no frames
+        n_trials = lengths.pop()
+        for name, (dtype, _) in FRAME_COLUMNS.items():
+            trials[name] = np.zeros(n_trials, dtype=dtype)
 
-    ragged = {spec.path: f[spec.path][...] for spec in _RAGGED}
+    n_particles = config.scene.n_particles
+    ragged: dict[str, np.ndarray] = {}
+    shapes: dict[str, tuple[int, ...]] = {}
     for spec in _RAGGED:
-        data = ragged[spec.path]
-        if data.shape[1:] != spec.row_shape:
-            raise ArchiveError(f"archive {path} is inconsistent: /{spec.path} has shape {data.shape}")
-        start, count = trials[spec.offset_column], trials[spec.count_column]
-        if len(start) and (start.min() < 0 or count.min() < 0 or (start + count).max() > len(data)):
+        row_shape = spec.shape_of_row(n_particles)
+        if spec.since_minor > minor:  # an older file: the dataset is empty
+            shape = shapes[spec.path] = (0, *row_shape)
+            if not spec.lazy:
+                ragged[spec.path] = np.zeros(shape, dtype=spec.dtype)
+        else:
+            shape = shapes[spec.path] = f[spec.path].shape
+            if not spec.lazy:
+                ragged[spec.path] = f[spec.path][...]
+        if shape[1:] != row_shape:
+            raise ArchiveError(f"archive {path} is inconsistent: /{spec.path} has shape {shape}")
+        start, count = trials[spec.offset_column], spec.counts(trials)
+        if len(start) and (start.min() < 0 or count.min() < 0 or (start + count).max() > shape[0]):
             raise ArchiveError(f"archive {path} is inconsistent: /trials/{spec.offset_column} points past /{spec.path}")
+    if shapes["particles/frames/position"][0] != shapes["particles/frames/step"][0]:
+        raise ArchiveError(f"archive {path} is inconsistent: /particles/frames/position and /step differ in length")
 
     appends = [_attrs_to_dict(f["hopper/appends"][name].attrs) for name in sorted(f["hopper/appends"])]
     creator = f["h5md/creator"].attrs
@@ -391,7 +496,11 @@ def append_trials(
             (scene.w_over_d and physics.g aside: each result carries its own).
         results: trials with outcome clogged, drained or timeout; an ``unstable``
             result is refused, so is a (w/d, g, seed) already in the file or given
-            twice.
+            twice.  A result's ``frames``/``frame_steps`` are stored when not
+            empty, with the radii of every particle drawn anew from the
+            configuration and seed (:func:`hopper.scene.initial_state`, as the
+            engine does); a result with frames whose ``final_radii`` are not those
+            radii (a run from a constructed initial state) is refused.
         provenance: str/int/float/bool values (package version, git commit, Warp
             version, device, precision, creation time, command line, ...); other
             values are stored as their JSON text.  Recorded for every append in
@@ -399,11 +508,13 @@ def append_trials(
 
     Nothing is written unless every check passes; the write itself is atomic
     (module docstring).  Appending an empty list to an existing file only checks
-    the configuration.
+    the configuration.  Appending trials to a schema 1.0 file upgrades it to 1.1
+    (empty frames for the trials already there); that append's
+    ``/hopper/appends`` entry records ``schema_upgrade = "1.0 -> 1.1"``.
     """
     path = os.fspath(path)
     results = list(results)
-    _check_results(config, results)
+    frame_radii = _check_results(config, results)
     with _directory_guard(path) as dir_fd:
         exists = os.path.exists(path)
         if exists:
@@ -429,9 +540,16 @@ def append_trials(
             if exists:
                 shutil.copyfile(path, tmp)
             with h5py.File(tmp, "r+" if exists else "w", libver=_LIBVER) as f:
+                extra: dict[str, Any] = {}
                 if not exists:
                     _create_layout(f, config, provenance)
-                _write_trials(f, results, provenance)
+                elif campaign.schema_version[1] < SCHEMA_VERSION[1]:
+                    _upgrade_layout(f, config, campaign.n_trials)
+                    extra["schema_upgrade"] = (
+                        f"{campaign.schema_version[0]}.{campaign.schema_version[1]} -> "
+                        f"{SCHEMA_VERSION[0]}.{SCHEMA_VERSION[1]}"
+                    )
+                _write_trials(f, config, results, frame_radii, {**provenance, **extra})
             _fsync(tmp)
             os.replace(tmp, path)
         except BaseException as exc:
@@ -445,10 +563,14 @@ def append_trials(
                 os.fsync(dir_fd)
 
 
-def _check_results(config: SimConfig, results: list[TrialResult]) -> None:
-    """Refuse results that are not archivable, before anything touches the disk."""
+def _check_results(config: SimConfig, results: list[TrialResult]) -> list[np.ndarray | None]:
+    """Refuse results that are not archivable, before anything touches the disk.
+
+    Returns, per result, the radii (n_particles,) float64 to store with its frames
+    (None: the result has no frames)."""
     n0 = config.scene.n_particles
     seen = set()
+    frame_radii: list[np.ndarray | None] = []
     for r in results:
         where = f"trial {_describe_key(_key(r))}"
         if r.outcome == UNSTABLE:
@@ -472,9 +594,35 @@ def _check_results(config: SimConfig, results: list[TrialResult]) -> None:
                 raise ArchiveError(f"{where}: {name} has shape {shape}, expected {want}")
         if np.ndim(r.arch_ids) != 1:
             raise ArchiveError(f"{where}: arch_ids must be 1-D, got shape {np.shape(r.arch_ids)}")
+        frame_radii.append(_check_frames(config, r, where))
         if _key(r) in seen:
             raise ArchiveError(f"{where} is given twice")
         seen.add(_key(r))
+    return frame_radii
+
+
+def _check_frames(config: SimConfig, r: TrialResult, where: str) -> np.ndarray | None:
+    """Check a result's frames; return the radii to store with them (None: no frames)."""
+    frames, steps = np.shape(r.frames), np.shape(r.frame_steps)
+    if len(frames) != 3 or frames[2] != 2 or (frames[0] and frames[1] != r.n_particles):
+        raise ArchiveError(f"{where}: frames has shape {frames}, expected (n_frames, {r.n_particles}, 2)")
+    if steps != frames[:1]:
+        raise ArchiveError(f"{where}: frame_steps has shape {steps}, expected ({frames[0]},) like frames")
+    if frames[0] == 0:
+        return None
+    if not np.issubdtype(np.asarray(r.frame_steps).dtype, np.integer):
+        raise ArchiveError(f"{where}: frame_steps must be integers, got {np.asarray(r.frame_steps).dtype}")
+    cfg = config.with_condition(r.w_over_d, r.g)
+    _, radii = initial_state(cfg.scene, cfg.protocol.floor_y, int(r.seed))
+    ids = np.asarray(r.final_ids, dtype=np.int64)
+    if len(ids) and (ids.min() < 0 or ids.max() >= r.n_particles):
+        raise ArchiveError(f"{where}: final_ids outside [0, {r.n_particles})")
+    if not np.allclose(radii[ids], np.asarray(r.final_radii, dtype=np.float64), rtol=1e-12, atol=0.0):
+        raise ArchiveError(
+            f"{where}: its final radii are not the radii drawn from its configuration and seed, so the "
+            "radii of its frames cannot be stored (a run from a constructed initial state?)"
+        )
+    return radii
 
 
 def _create_layout(f: h5py.File, config: SimConfig, provenance: dict[str, Any]) -> None:
@@ -500,23 +648,44 @@ def _create_layout(f: h5py.File, config: SimConfig, provenance: dict[str, Any]) 
         _set_attrs(_group(parameters, group_name) if group_name else parameters, {attr: value})
 
     trials = _group(f, "trials")
-    for name, (dtype, description) in {**TRIAL_COLUMNS, **INDEX_COLUMNS}.items():
+    for name, (dtype, description) in {**TRIAL_COLUMNS, **INDEX_COLUMNS, **FRAME_COLUMNS}.items():
         ds = _create_resizable(trials, name, dtype, (), _TRIAL_CHUNK_ROWS)
         _set_attrs(ds, {"description": description})
-    for spec in _RAGGED:
+    _create_ragged(f, _RAGGED, config.scene.n_particles)
+
+
+def _upgrade_layout(f: h5py.File, config: SimConfig, n_trials: int) -> None:
+    """Turn a schema 1.0 file (open for writing) into 1.1: the frame columns,
+    0 for the trials already there, and the empty frame datasets."""
+    for name, (dtype, description) in FRAME_COLUMNS.items():
+        ds = _create_resizable(f["trials"], name, dtype, (), _TRIAL_CHUNK_ROWS)
+        _set_attrs(ds, {"description": description})
+        _extend(ds, np.zeros(n_trials, dtype=dtype))
+    _create_ragged(f, [spec for spec in _RAGGED if spec.since_minor > 0], config.scene.n_particles)
+    f["hopper"].attrs["schema_version"] = np.array(SCHEMA_VERSION, dtype="<i4")
+
+
+def _create_ragged(f: h5py.File, specs: Sequence[_Ragged], n_particles: int) -> None:
+    """Empty resizable ragged datasets (and the H5MD box of each particles group)."""
+    for spec in specs:
         parent, _, name = spec.path.rpartition("/")
-        ds = _create_resizable(_group(f, parent), name, spec.dtype, spec.row_shape, _CHUNK_ROWS)
+        row_shape = spec.shape_of_row(n_particles)
+        row_bytes = np.dtype(spec.dtype).itemsize * math.prod(row_shape)
+        chunk_rows = _CHUNK_ROWS if not row_shape else max(1, min(_CHUNK_ROWS, _POSITION_CHUNK_BYTES // row_bytes))
+        ds = _create_resizable(_group(f, parent), name, spec.dtype, row_shape, chunk_rows)
         _set_attrs(ds, {
             "description": spec.description,
             "offset_column": f"/trials/{spec.offset_column}",
             "count_column": f"/trials/{spec.count_column}",
+            **({"gate_column": f"/trials/{spec.gate_column}"} if spec.gate_column else {}),
             **({"unit": spec.unit} if spec.unit else {}),
         })
-    for group in ("particles/final", "particles/arch"):  # H5MD: every particles group has a box
-        _set_attrs(_group(f, f"{group}/box"), {
-            "dimension": np.int32(2),
-            "boundary": np.array([b"none", b"none"], dtype="S4"),
-        })
+        group = parent if parent.startswith("particles/") else None
+        if group in _PARTICLE_GROUPS and "box" not in f[group]:  # H5MD: every particles group has a box
+            _set_attrs(_group(f, f"{group}/box"), {
+                "dimension": np.int32(2),
+                "boundary": np.array([b"none", b"none"], dtype="S4"),
+            })
 
 
 def _group(parent: h5py.Group, path: str) -> h5py.Group:
@@ -552,15 +721,24 @@ def _create_resizable(parent: h5py.Group, name: str, dtype: str, row_shape: tupl
     )
 
 
-def _write_trials(f: h5py.File, results: list[TrialResult], provenance: dict[str, Any]) -> None:
-    """Append one /hopper/appends entry and the results' rows to every table."""
+def _write_trials(
+    f: h5py.File,
+    config: SimConfig,
+    results: list[TrialResult],
+    frame_radii: list[np.ndarray | None],
+    provenance: dict[str, Any],
+) -> None:
+    """Append one /hopper/appends entry and the results' rows to every table
+    (``frame_radii`` as :func:`_check_results` returns them)."""
     appends = f["hopper/appends"]
     append_index = len(appends)
     _set_attrs(_group(appends, f"{append_index:06d}"), {**provenance, "n_trials": np.int64(len(results))})
 
+    n_particles = int(config.scene.n_particles)
     offsets = {spec.offset_column: f[spec.path].shape[0] for spec in _RAGGED}
-    columns: dict[str, list] = {name: [] for name in (*TRIAL_COLUMNS, *INDEX_COLUMNS)}
-    for r in results:
+    columns: dict[str, list] = {name: [] for name in (*TRIAL_COLUMNS, *INDEX_COLUMNS, *FRAME_COLUMNS)}
+    for r, radii in zip(results, frame_radii):
+        n_frames = 0 if radii is None else len(r.frame_steps)
         row = {
             "seed": r.seed, "w_over_d": r.w_over_d, "g": r.g, "n_particles": r.n_particles,
             "outcome": r.outcome.encode("ascii"), "n_remaining": r.n_remaining, "n_exited": r.n_exited,
@@ -570,19 +748,32 @@ def _write_trials(f: h5py.File, results: list[TrialResult], provenance: dict[str
             "exit_times_offset": offsets["exit_times_offset"],
             "final_offset": offsets["final_offset"],
             "arch_offset": offsets["arch_offset"],
+            "n_frames": n_frames,
+            "frames_offset": offsets["frames_offset"],
+            "frame_radii_offset": offsets["frame_radii_offset"],
         }
         for name, value in row.items():
             columns[name].append(value)
         offsets["exit_times_offset"] += r.n_particles
         offsets["final_offset"] += r.n_remaining
         offsets["arch_offset"] += r.arch_size
-    for name, (dtype, _) in {**TRIAL_COLUMNS, **INDEX_COLUMNS}.items():
+        offsets["frames_offset"] += n_frames
+        offsets["frame_radii_offset"] += 0 if radii is None else r.n_particles
+    for name, (dtype, _) in {**TRIAL_COLUMNS, **INDEX_COLUMNS, **FRAME_COLUMNS}.items():
         _extend(f["trials"][name], np.asarray(columns[name], dtype=dtype))
 
     for spec in _RAGGED:
-        parts = [np.asarray(getattr(r, spec.result_field), dtype=spec.dtype).reshape((-1, *spec.row_shape))
-                 for r in results]
-        _extend(f[spec.path], np.concatenate([np.empty((0, *spec.row_shape), spec.dtype), *parts]))
+        row_shape = spec.shape_of_row(n_particles)
+        parts = []
+        for r, radii in zip(results, frame_radii):
+            if spec.path == _FRAME_RADII:
+                rows = np.zeros(0) if radii is None else radii
+            elif spec.since_minor >= 1 and radii is None:  # no frames: nothing stored
+                continue
+            else:
+                rows = getattr(r, spec.result_field)
+            parts.append(np.asarray(rows, dtype=spec.dtype).reshape((-1, *row_shape)))
+        _extend(f[spec.path], np.concatenate([np.empty((0, *row_shape), spec.dtype), *parts]))
 
 
 def _extend(ds: h5py.Dataset, data: np.ndarray) -> None:

@@ -1,11 +1,15 @@
 """Orchestration: trials -> batches -> devices/workers -> archive.
 
-This is the one place that decides how trials are grouped and where they run.
-`hopper sim` (and later `hopper sweep`) are thin shells over :func:`run_campaign`.
+`hopper sim` is a thin shell over :func:`run_campaign`; `hopper sweep` (grids,
+shards, resume, Dask) over :func:`hopper.sweep.run_sweep`, which shares
+:func:`provenance` with it.
 
-Seeds: trial k of a condition gets seed = campaign seed + k.  Appending to an
-existing archive continues after the seeds it already holds for that condition,
-so a trial (w/d, g, seed) is never run twice.
+Seeds: in `hopper sim`, trial k of a condition gets seed = campaign seed + k.
+Appending to an existing archive continues after the seeds it already holds for
+that condition, so a trial (w/d, g, seed) is never run twice.  A sweep derives
+each condition's seeds from the campaign seed and the condition instead (see
+:data:`hopper.sweep.SEED_DERIVATION`, recorded in the archive's provenance), so
+that the trials of different conditions are independent.
 """
 
 from __future__ import annotations
@@ -77,7 +81,14 @@ def provenance(device: str, precision: str, command_line: str | None = None) -> 
 
 
 def next_seeds(existing: dict[str, np.ndarray] | None, w_over_d: float, g: float, base_seed: int, count: int) -> list[int]:
-    """`count` seeds base_seed + k, k = 0, 1, ..., skipping those the archive holds for (w/d, g)."""
+    """`count` seeds base_seed + k, k = 0, 1, ..., skipping those the archive holds for (w/d, g).
+
+    Raises ConfigError for a negative base seed (trial seeds seed NumPy's
+    SeedSequence, which takes non-negative integers)."""
+    if not 0 <= base_seed < 2**63 - count:
+        from hopper.config import ConfigError
+
+        raise ConfigError(f"--seed must be a non-negative integer below 2**63 - trials, got {base_seed}")
     used: set[int] = set()
     if existing is not None and len(existing.get("seed", [])):
         mask = (existing["w_over_d"] == w_over_d) & (existing["g"] == g)
@@ -90,9 +101,9 @@ def next_seeds(existing: dict[str, np.ndarray] | None, w_over_d: float, g: float
     return seeds
 
 
-def _run_batch(config_json: str, specs: Sequence[TrialSpec], device: str) -> list[TrialResult]:
+def _run_batch(config_json: str, specs: Sequence[TrialSpec], device: str, save_every: int | None = None) -> list[TrialResult]:
     """Worker entry point (a separate process on the CPU)."""
-    return Simulation(SimConfig.from_json(config_json), specs, device).run()
+    return Simulation(SimConfig.from_json(config_json), specs, device, save_every=save_every).run()
 
 
 def default_batch_size(device: str, n_trials: int, workers: int) -> int:
@@ -112,10 +123,13 @@ def run_campaign(
     archive_path: str | os.PathLike | None = None,
     provenance_info: dict | None = None,
     on_trials_done: Callable[[list[TrialResult]], None] | None = None,
+    save_every: int | None = None,
 ) -> CampaignSummary:
     """Run trials in batches, archiving each finished batch at once.
 
     Unstable trials are never archived; they are returned in `failures`.
+    save_every: store every particle's position every this many steps (frames,
+    for `hopper show --movie`; see :class:`~hopper.engine.Simulation`).
     """
     from hopper.archive import append_trials
 
@@ -138,11 +152,11 @@ def run_campaign(
 
     if workers <= 1 or device.startswith("cuda") or len(batches) == 1:
         for batch in batches:
-            finish(Simulation(config, batch, device).run())
+            finish(Simulation(config, batch, device, save_every=save_every).run())
     else:
         ctx = multiprocessing.get_context("spawn")
         with futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            pending = {pool.submit(_run_batch, config.to_json(), batch, device) for batch in batches}
+            pending = {pool.submit(_run_batch, config.to_json(), batch, device, save_every) for batch in batches}
             try:
                 for fut in futures.as_completed(pending):
                     finish(fut.result())

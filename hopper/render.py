@@ -193,6 +193,8 @@ def render_movie(
     path: str | os.PathLike,
     fps: int = 15,
     dpi: int = 80,
+    labels: Sequence[str] | None = None,
+    title: str = "",
 ) -> Path:
     """Animate stored frames of one trial to a GIF (Pillow) or MP4 (ffmpeg).
 
@@ -204,6 +206,8 @@ def render_movie(
         path: output file; its suffix picks the format: .gif or .mp4.
         fps: frames per second.
         dpi: resolution.
+        labels: one text per frame (e.g. its time), shown after the frame counter.
+        title: drawn above the hopper.
 
     Returns:
         The path written.  Raises ValueError for no frames, frames of the wrong
@@ -217,6 +221,8 @@ def render_movie(
     for k, f in enumerate(frames):
         if f.shape != (len(r), 2):
             raise ValueError(f"frame {k} has shape {f.shape}, expected ({len(r)}, 2) to match the radii")
+    if labels is not None and len(labels) != len(frames):
+        raise ValueError(f"{len(labels)} labels for {len(frames)} frames")
     suffix = path.suffix.lower()
     if suffix == ".gif":
         writer: animation.AbstractMovieWriter = animation.PillowWriter(fps=fps)
@@ -239,7 +245,10 @@ def render_movie(
     ax.set_ylim(y0, y1)
     ax.set_aspect("equal")
     ax.set_axis_off()
-    label = ax.text(0.02, 0.98, "", transform=ax.transAxes, va="top", fontsize=8)
+    if title:
+        ax.set_title(title, fontsize=8)
+    label = ax.text(0.02, 0.98, "", transform=ax.transAxes, va="top", fontsize=8, zorder=5,
+                    bbox={"facecolor": "white", "edgecolor": "none", "alpha": 0.85, "pad": 1.5})
     discs = None
     with writer.saving(fig, str(path), dpi):
         for k, f in enumerate(frames):
@@ -247,6 +256,7 @@ def render_movie(
             if discs is not None:
                 discs.remove()
             discs = ax.add_collection(_discs(ax, f[shown], r[shown], PARTICLE_FACE, PARTICLE_EDGE, 0.4, 2))
-            label.set_text(f"frame {k + 1}/{len(frames)}, {int(shown.sum())} particles")
+            text = f"frame {k + 1}/{len(frames)}, {int(shown.sum())} particles"
+            label.set_text(text if labels is None else f"{text}\n{labels[k]}")
             writer.grab_frame()
     return path

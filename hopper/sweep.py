@@ -673,7 +673,12 @@ def _trial_keys(trials: dict[str, np.ndarray]) -> set[tuple[float, float, int]]:
     return set(zip(trials["w_over_d"].tolist(), trials["g"].tolist(), trials["seed"].tolist()))
 
 
-def merge_shards(archive: str | os.PathLike, config: SimConfig, shards: Sequence[str | os.PathLike]) -> MergeStats:
+def merge_shards(
+    archive: str | os.PathLike,
+    config: SimConfig,
+    shards: Sequence[str | os.PathLike],
+    present: set[tuple[float, float, int]] | None = None,
+) -> MergeStats:
     """Move the trials of `shards` into the campaign archive, then delete the shards.
 
     Trials the campaign already holds are dropped (so a shard merged before a crash
@@ -681,13 +686,18 @@ def merge_shards(archive: str | os.PathLike, config: SimConfig, shards: Sequence
     one atomic ``append_trials`` per distinct provenance (i.e. per worker), so each
     trial keeps the record of the device it ran on.  A shard is deleted only once
     its trials are in the campaign.
+
+    present: the archive's (w/d, g, seed) keys, if the caller keeps them (saves
+    reading the archive; updated in place); else read from the archive.
     """
     from hopper.archive import ArchiveError, append_trials, open_archive
 
     t0 = time.perf_counter()
     stats = MergeStats()
     archive = os.fspath(archive)
-    present = _trial_keys(open_archive(archive).trials) if os.path.exists(archive) else set()
+    if present is None:
+        present = _trial_keys(open_archive(archive).trials) if os.path.exists(archive) else set()
+    before = set(present)
     groups: dict[str, tuple[dict[str, Any], list]] = {}
     done: list[str] = []
     w0, g0 = config.scene.w_over_d, config.physics.g
@@ -711,10 +721,14 @@ def merge_shards(archive: str | os.PathLike, config: SimConfig, shards: Sequence
             group = groups.setdefault(json.dumps(prov, sort_keys=True, default=str), (prov, []))
             group[1].append(camp.result(k))
         done.append(shard)
-    for prov, results in groups.values():
-        results.sort(key=lambda r: (r.w_over_d, r.g, r.seed))
-        append_trials(archive, config, results, prov)
-        stats.merged += len(results)
+    try:
+        for prov, results in groups.values():
+            results.sort(key=lambda r: (r.w_over_d, r.g, r.seed))
+            append_trials(archive, config, results, prov)
+            stats.merged += len(results)
+            before |= {(r.w_over_d, r.g, r.seed) for r in results}
+    finally:  # keep the caller's set true to the file
+        present.intersection_update(before)
     for shard in done:
         with contextlib.suppress(FileNotFoundError):
             os.remove(shard)
@@ -792,7 +806,30 @@ def _import_dask():
     return distributed
 
 
-def _execute(tasks: list[Task], executor: str, workers: int, scheduler: str | None) -> Iterator[TaskReport]:
+@contextlib.contextmanager
+def _dask_client(workers: int, scheduler: str | None, timeout: float) -> Iterator[Any]:
+    """A Dask client: of the scheduler at `scheduler`, or of a LocalCluster of
+    `workers` single-threaded worker processes, closed on exit."""
+    distributed = _import_dask()
+    import logging
+
+    with contextlib.ExitStack() as stack:
+        if scheduler is None:
+            cluster = stack.enter_context(distributed.LocalCluster(
+                n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
+                silence_logs=logging.WARNING,
+            ))  # fmt: skip
+            client = stack.enter_context(distributed.Client(cluster))
+        else:
+            try:
+                client = distributed.Client(scheduler, timeout=f"{timeout}s")
+            except (OSError, TimeoutError, ValueError) as exc:
+                raise SweepError(f"cannot reach the Dask scheduler at {scheduler}: {' '.join(str(exc).split())}") from None
+            stack.enter_context(client)
+        yield client
+
+
+def _execute(tasks: list[Task], executor: str, workers: int, client: Any = None) -> Iterator[TaskReport]:
     """Run tasks, yielding each report as its task ends (any order)."""
     if executor == "inline":
         for task in tasks:
@@ -810,19 +847,6 @@ def _execute(tasks: list[Task], executor: str, workers: int, scheduler: str | No
             pool.shutdown(wait=True, cancel_futures=True)
         return
     distributed = _import_dask()
-    import logging
-
-    cluster = None
-    if scheduler is None:
-        cluster = distributed.LocalCluster(
-            n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=logging.WARNING
-        )
-        client = distributed.Client(cluster)
-    else:
-        try:
-            client = distributed.Client(scheduler, timeout=30)
-        except (OSError, TimeoutError, ValueError) as exc:
-            raise SweepError(f"cannot reach the Dask scheduler at {scheduler}: {' '.join(str(exc).split())}") from None
     pending: list = []
     try:
         pending = client.map(run_task, tasks, pure=False)
@@ -831,9 +855,6 @@ def _execute(tasks: list[Task], executor: str, workers: int, scheduler: str | No
     finally:
         with contextlib.suppress(Exception):
             client.cancel(pending)
-        client.close()
-        if cluster is not None:
-            cluster.close()
 
 
 # -- the sweep ----------------------------------------------------------------
@@ -965,6 +986,7 @@ def run_sweep(
     resume: bool = False,
     command_line: str = "",
     merge_factor: float = 20.0,
+    connect_timeout: float = 30.0,
     on_start: Callable[[list[CampaignOutcome]], None] | None = None,
     on_report: Callable[[TaskReport], None] | None = None,
 ) -> SweepSummary:
@@ -976,6 +998,7 @@ def run_sweep(
         batch: seeds per task [see :func:`default_batch`].
         merge_factor: merge shards into the archive at most once per
             ``merge_factor`` x (duration of the previous merge).
+        connect_timeout: seconds to wait for the Dask scheduler.
         on_start(outcomes): called once planning is done (before any trial runs).
         on_report(report): called as each task ends.
 
@@ -1009,10 +1032,12 @@ def run_sweep(
         _check_resumable(plan, spec, resume, list_shards(folder))
 
     with contextlib.ExitStack() as stack:
+        client = stack.enter_context(_dask_client(workers, scheduler, connect_timeout)) if executor == "dask" else None
         for plan, folder in zip(plans, folders):
             folder.mkdir(exist_ok=True)
             stack.enter_context(_locked(folder, plan.path))
         outcomes: list[CampaignOutcome] = []
+        present_sets: list[set] = []  # each archive's trial keys, kept up to date by the merges
         tasks_by_plan: list[list[Task]] = []
         for i, (plan, folder) in enumerate(zip(plans, folders)):
             prov_extra = _sweep_provenance(spec, plan, summary.executor, command_line)
@@ -1021,9 +1046,10 @@ def run_sweep(
             for leftover in folder.glob("*.tmp"):
                 with contextlib.suppress(OSError):
                     leftover.unlink()
-            stats = merge_shards(plan.path, plan.config, list_shards(folder))
-            summary.merge_seconds += stats.seconds
             present = _trial_keys(open_archive(plan.path).trials)
+            stats = merge_shards(plan.path, plan.config, list_shards(folder), present)
+            summary.merge_seconds += stats.seconds
+            present_sets.append(present)
             planned = plan.planned(spec.seed, spec.trials)
             planned_set = set(planned)
             outcome = CampaignOutcome(plan, len(planned), len(planned_set & present), duplicates=stats.duplicates, bad_shards=stats.bad)
@@ -1056,7 +1082,7 @@ def run_sweep(
             nonlocal last_merge_cost
             if not shards:
                 return
-            stats = merge_shards(plans[i].path, plans[i].config, shards)
+            stats = merge_shards(plans[i].path, plans[i].config, shards, present_sets[i])
             outcomes[i].duplicates += stats.duplicates
             outcomes[i].bad_shards.extend(stats.bad)
             summary.merge_seconds += stats.seconds
@@ -1079,7 +1105,7 @@ def run_sweep(
 
         try:
             if order:
-                for report in _execute(order, executor, workers, scheduler):
+                for report in _execute(order, executor, workers, client):
                     if report.shard is not None:
                         if not os.path.exists(report.shard):
                             raise SweepError(

@@ -19,6 +19,7 @@ from typer.testing import CliRunner
 
 import hopper.archive as archive
 from hopper.archive import (
+    FRAME_COLUMNS,
     INDEX_COLUMNS,
     SCHEMA_VERSION,
     TRIAL_COLUMNS,
@@ -29,6 +30,7 @@ from hopper.archive import (
 )
 from hopper.config import Numerics, Scene, SimConfig
 from hopper.outcomes import CLOGGED, DRAINED, TIMEOUT, UNSTABLE, TrialResult
+from hopper.scene import initial_state
 
 N0 = 40
 CONFIG = SimConfig(scene=Scene(n_particles=N0))
@@ -99,7 +101,8 @@ def test_round_trip_every_column_and_ragged_array(path):
     assert c.appends == [{**PROVENANCE, "n_trials": len(results)}]
     assert c.creator == {"name": "hopper", "version": "0.1.0"}
     assert c.n_trials == len(results)
-    assert set(c.trials) == set(TRIAL_COLUMNS) | set(INDEX_COLUMNS)
+    assert set(c.trials) == set(TRIAL_COLUMNS) | set(INDEX_COLUMNS) | set(FRAME_COLUMNS)
+    assert c.trials["n_frames"].tolist() == [0] * len(results)
     for k, r in enumerate(results):
         assert_same_result(c.result(k), r)
         np.testing.assert_array_equal(c.exit_times(k), r.exit_times)
@@ -124,13 +127,13 @@ def test_layout_readable_with_plain_h5py(path):
         # strings are fixed-length UTF-8: h5py returns bytes
         assert f["h5md/creator"].attrs["name"].decode() == "hopper"
         assert "name" in f["h5md/author"].attrs
-        assert list(f["hopper"].attrs["schema_version"]) == [1, 0]
+        assert list(f["hopper"].attrs["schema_version"]) == [1, 1] == list(SCHEMA_VERSION)
         assert json.loads(f["hopper"].attrs["config_json"]) == CONFIG.to_dict()
         assert f["hopper"].attrs["scene.n_particles"] == N0
         assert f["hopper"].attrs["numerics.integrator"] == b"rk4"
         assert f["parameters/numerics"].attrs["dt"] == CONFIG.numerics.dt
         assert f["hopper/provenance"].attrs["git_commit"] == b"0123abcd"
-        for name, (dtype, _) in {**TRIAL_COLUMNS, **INDEX_COLUMNS}.items():
+        for name, (dtype, _) in {**TRIAL_COLUMNS, **INDEX_COLUMNS, **FRAME_COLUMNS}.items():
             ds = f["trials"][name]
             assert ds.shape == (len(results),) and ds.dtype == np.dtype(dtype), name
             assert ds.fletcher32 and ds.compression == "gzip"
@@ -256,7 +259,8 @@ def test_newer_minor_version_reads_but_is_not_appended(path):
         append_trials(path, CONFIG, results[2:3], PROVENANCE)
 
 
-@pytest.mark.parametrize("missing", ["trials/n_out", "observables/exit_times", "particles/final/position"])
+@pytest.mark.parametrize("missing", ["trials/n_out", "observables/exit_times", "particles/final/position",
+                                     "trials/n_frames", "particles/frames/position", "particles/frames/radius"])
 def test_missing_required_dataset(path, missing):
     append_trials(path, CONFIG, two_conditions()[:2], PROVENANCE)
     with h5py.File(path, "r+") as f:
@@ -271,6 +275,185 @@ def test_inconsistent_offsets(path):
         f["trials/final_offset"][1] = 10**6
     with pytest.raises(ArchiveError, match="inconsistent: /trials/final_offset points past"):
         open_archive(path)
+
+
+# -- frames (schema 1.1) ------------------------------------------------------
+
+
+def with_frames(r: TrialResult, rng: np.random.Generator, n_frames: int, config: SimConfig = CONFIG) -> TrialResult:
+    """`r` with random frames, its final radii those drawn from its seed (as the
+    engine's are), and some particles NaN (left) in the later frames."""
+    cfg = config.with_condition(r.w_over_d, r.g)
+    _, radii = initial_state(cfg.scene, cfg.protocol.floor_y, r.seed)
+    frames = (rng.normal(size=(n_frames, r.n_particles, 2)) * 10).astype(np.float32)
+    for i in range(n_frames):
+        frames[i, : i * 2] = np.nan
+    return replace(r, final_radii=radii[r.final_ids], frames=frames,
+                   frame_steps=(np.arange(1, n_frames + 1) * 250).astype(np.int64))
+
+
+def assert_same_frames(c, k: int, r: TrialResult, n0: int = N0) -> None:
+    positions, steps = c.frames(k)
+    assert positions.dtype == np.float32 and steps.dtype == np.int64
+    assert positions.shape == (len(r.frame_steps), n0, 2) and steps.shape == (len(r.frame_steps),)
+    np.testing.assert_array_equal(positions, np.asarray(r.frames, np.float32).reshape(-1, n0, 2))  # NaN == NaN
+    np.testing.assert_array_equal(steps, r.frame_steps)
+    got = c.result(k)
+    np.testing.assert_array_equal(got.frames, positions)
+    np.testing.assert_array_equal(got.frame_steps, steps)
+    assert c.trials["n_frames"][k] == len(steps)
+    radii = c.frame_radii(k)
+    if len(steps):
+        assert radii.shape == (n0,) and radii.dtype == np.float64
+        np.testing.assert_array_equal(radii[r.final_ids], r.final_radii)
+    else:
+        assert radii.shape == (0,)
+
+
+def test_round_trip_with_and_without_frames(path):
+    rng = np.random.default_rng(5)
+    results = two_conditions()
+    results[0] = with_frames(results[0], rng, 7)
+    results[2] = with_frames(results[2], rng, 1)
+    results[5] = with_frames(results[5], rng, 12)
+    append_trials(path, CONFIG, results[:3], PROVENANCE)
+    append_trials(path, CONFIG, results[3:], PROVENANCE)  # offsets continue across appends
+    c = open_archive(path)
+    assert c.schema_version == SCHEMA_VERSION == (1, 1)
+    assert c.trials["n_frames"].tolist() == [7, 0, 1, 0, 0, 12, 0]
+    for k, r in enumerate(results):
+        assert_same_result(c.result(k), r)
+        assert_same_frames(c, k, r)
+    # the radii are those of the trial's seed, every particle id
+    cfg = CONFIG.with_condition(results[5].w_over_d, results[5].g)
+    np.testing.assert_array_equal(c.frame_radii(5), initial_state(cfg.scene, cfg.protocol.floor_y, results[5].seed)[1])
+    # the recipe of docs/archive.md, with h5py only
+    with h5py.File(path, "r") as f:
+        t = f["trials"]
+        k = 5
+        o, n = t["frames_offset"][k], t["n_frames"][k]
+        np.testing.assert_array_equal(f["particles/frames/position"][o:o + n], results[k].frames)
+        np.testing.assert_array_equal(f["particles/frames/step"][o:o + n], results[k].frame_steps)
+        o = t["frame_radii_offset"][k]
+        np.testing.assert_array_equal(f["particles/frames/radius"][o:o + t["n_particles"][k]][results[k].final_ids],
+                                      results[k].final_radii)
+        for name in ("position", "step", "radius"):
+            ds = f[f"particles/frames/{name}"]
+            assert ds.fletcher32 and ds.compression == "gzip" and ds.shuffle and ds.maxshape[0] is None
+        assert f["particles/frames/position"].dtype == np.float32
+        assert f["particles/frames/position"].shape == (20, N0, 2)
+        assert f["particles/frames/position"].chunks[1:] == (N0, 2)
+        assert f["particles/frames/box"].attrs["dimension"] == 2
+
+
+def test_merge_keeps_frames(path, tmp_path):
+    """A result read back (Campaign.result) archives again with its frames."""
+    rng = np.random.default_rng(6)
+    results = [with_frames(r, rng, 3) for r in two_conditions()[:2]]
+    append_trials(path, CONFIG, results, PROVENANCE)
+    c = open_archive(path)
+    other = str(tmp_path / "other.h5")
+    append_trials(other, CONFIG, [c.result(k) for k in range(c.n_trials)], PROVENANCE)
+    d = open_archive(other)
+    for k, r in enumerate(results):
+        assert_same_frames(d, k, r)
+
+
+def test_refuses_malformed_frames(path):
+    rng = np.random.default_rng(8)
+    good = with_frames(make_result(rng, 0), rng, 4)
+    cases = [
+        (replace(good, frames=good.frames[:, :-1]), "frames has shape"),
+        (replace(good, frames=good.frames[..., :1]), "frames has shape"),
+        (replace(good, frame_steps=good.frame_steps[:-1]), "frame_steps has shape"),
+        (replace(good, frame_steps=good.frame_steps.astype(float)), "frame_steps must be integers"),
+        # radii that are not the seed's: the frames' radii could not be stored
+        (replace(good, final_radii=good.final_radii * 1.01), "not the radii drawn from its configuration and seed"),
+    ]
+    for bad, message in cases:
+        with pytest.raises(ArchiveError, match=message):
+            append_trials(path, CONFIG, [bad], PROVENANCE)
+    assert not os.path.exists(path) and not os.path.exists(path + ".tmp")
+    append_trials(path, CONFIG, [good], PROVENANCE)
+    assert_same_frames(open_archive(path), 0, good)
+
+
+def test_inconsistent_frame_offsets(path):
+    rng = np.random.default_rng(9)
+    append_trials(path, CONFIG, [with_frames(r, rng, 2) for r in two_conditions()[:2]], PROVENANCE)
+    with h5py.File(path, "r+") as f:
+        f["trials/frames_offset"][1] = 3
+    with pytest.raises(ArchiveError, match="inconsistent: /trials/frames_offset points past"):
+        open_archive(path)
+
+
+def make_schema_1_0(path: str) -> None:
+    """Turn a file written by this hopper (no frames) into what schema 1.0 wrote."""
+    with h5py.File(path, "r+") as f:
+        assert f["trials/n_frames"][...].sum() == 0
+        for name in FRAME_COLUMNS:
+            del f["trials"][name]
+        del f["particles/frames"]
+        f["hopper"].attrs["schema_version"] = np.array([1, 0], dtype="<i4")
+
+
+def test_schema_1_0_file_reads_with_empty_frames(path):
+    results = two_conditions()
+    append_trials(path, CONFIG, results, PROVENANCE)
+    make_schema_1_0(path)
+    c = open_archive(path)
+    assert c.schema_version == (1, 0)
+    assert set(c.trials) == set(TRIAL_COLUMNS) | set(INDEX_COLUMNS) | set(FRAME_COLUMNS)
+    assert c.trials["n_frames"].tolist() == [0] * len(results)
+    for k, r in enumerate(results):
+        assert_same_result(c.result(k), r)
+        assert_same_frames(c, k, r)
+    assert c.result(0).frames.shape == (0, N0, 2)
+    assert len(load_trials([path])["seed"]) == len(results)
+
+
+def test_appending_to_a_schema_1_0_file_upgrades_it(path):
+    rng = np.random.default_rng(10)
+    results = two_conditions()
+    append_trials(path, CONFIG, results[:3], PROVENANCE)
+    make_schema_1_0(path)
+    append_trials(path, CONFIG, [], PROVENANCE)  # an empty append writes nothing
+    assert open_archive(path).schema_version == (1, 0)
+    later = [with_frames(results[3], rng, 5), results[4]]
+    append_trials(path, CONFIG, later, PROVENANCE)
+    c = open_archive(path)
+    assert c.schema_version == (1, 1)
+    assert c.appends[0] == {**PROVENANCE, "n_trials": 3}
+    assert c.appends[1] == {**PROVENANCE, "n_trials": 2, "schema_upgrade": "1.0 -> 1.1"}
+    assert c.trials["n_frames"].tolist() == [0, 0, 0, 5, 0]
+    for k, r in enumerate([*results[:3], *later]):
+        assert_same_result(c.result(k), r)
+        assert_same_frames(c, k, r)
+    with h5py.File(path, "r") as f:
+        assert f["trials/n_frames"].fletcher32 and f["particles/frames/position"].fletcher32
+    last = with_frames(results[5], rng, 2)
+    append_trials(path, CONFIG, [last], PROVENANCE)  # a plain 1.1 append now
+    c = open_archive(path)
+    assert "schema_upgrade" not in c.appends[2]
+    assert c.trials["n_frames"].tolist() == [0, 0, 0, 5, 0, 2]
+    assert_same_frames(c, 5, last)
+
+
+def test_corrupted_frames_are_detected_when_read(path):
+    """Frame positions are read on demand: a flipped byte in them passes open_archive
+    (which does not read them) and makes frames(k) raise ArchiveError."""
+    n0 = 2000
+    config = SimConfig(scene=Scene(n_particles=n0))
+    rng = np.random.default_rng(11)
+    r = with_frames(make_result(rng, 0, n_particles=n0), rng, 40, config)
+    append_trials(path, config, [r], PROVENANCE)
+    with h5py.File(path, "r") as f:
+        chunk = f["particles/frames/position"].id.get_chunk_info(0)
+    _flip(path, chunk.byte_offset + chunk.size // 2)
+    c = open_archive(path)
+    np.testing.assert_array_equal(c.exit_times(0), r.exit_times)
+    with pytest.raises(ArchiveError, match=r"archive .* is corrupted: "):
+        c.frames(0)
 
 
 def _big_archive(path: str) -> dict[str, object]:
@@ -487,7 +670,7 @@ def test_info_command(path):
     result = CliRunner().invoke(_info_app(), ["info", path], env={"COLUMNS": "160"})
     assert result.exit_code == 0, result.output
     out = result.output
-    assert "schema 1.0" in out and "hopper 0.1.0" in out
+    assert "schema 1.1" in out and "hopper 0.1.0" in out
     assert "0123abcd" in out and "hopper sim --trials 3" in out
     assert "rk4" in out and str(N0) in out
     # per condition: trials, clogged, drained, timeout, mean n_out at clog

@@ -52,7 +52,8 @@ def test_dask_local_cluster_without_a_scheduler(tmp_path):
 
 
 def test_unreachable_scheduler_is_one_clear_error(tmp_path):
-    r = CliRunner().invoke(app, ["sweep", *TINY, "--out", str(tmp_path / "x.h5"), "--scheduler", "tcp://127.0.0.1:9"])
-    assert r.exit_code == 2, r.output
-    lines = [line for line in r.output.strip().splitlines() if line.strip()]
-    assert len(lines) == 1 and "cannot reach the Dask scheduler at tcp://127.0.0.1:9" in lines[0], r.output
+    from hopper.sweep import SweepError
+
+    with pytest.raises(SweepError, match="cannot reach the Dask scheduler at tcp://127.0.0.1:9"):
+        run_sweep(tiny_spec(tmp_path / "x.h5", trials=1), scheduler="tcp://127.0.0.1:9", connect_timeout=1.0)
+    assert not (tmp_path / "x.h5").exists()

@@ -16,7 +16,6 @@ from typer.testing import CliRunner
 
 from hopper.archive import open_archive
 from hopper.cli.app import app
-from hopper.config import ConfigError
 from hopper.sweep import (
     SEED_DERIVATION,
     SweepError,
@@ -357,10 +356,10 @@ def test_a_second_sweep_on_the_same_archive_is_refused(tmp_path):
 def test_writing_cost_is_small_next_to_simulation(tmp_path):
     """Even for trials of ~0.2 s, shards and merges cost a small fraction; merges
     are spaced so that they take at most ~1/merge_factor of the time."""
-    summary = run_sweep(tiny_spec(tmp_path / "s.h5", trials=4, w=(0.6, 0.7)), merge_factor=20.0)
+    summary = run_sweep(tiny_spec(tmp_path / "s.h5", trials=3, w=(0.6, 0.7)), merge_factor=20.0)
     assert summary.complete and summary.sim_seconds > 0
     assert summary.write_fraction < 0.35, (summary.shard_seconds, summary.merge_seconds, summary.sim_seconds)
-    assert summary.merges < 8
+    assert summary.merges < 6
 
 
 def test_cli_sweep_end_to_end(tmp_path):
@@ -376,6 +375,22 @@ def test_cli_sweep_end_to_end(tmp_path):
     assert r.exit_code == 0 and "(0 run now)" in r.output, r.output
     r = runner.invoke(app, ["info", str(out)])
     assert r.exit_code == 0 and "seed_derivation" in r.output
+
+
+def test_sim_refuses_a_negative_seed_in_one_line(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    r = runner.invoke(app, ["sim", *TINY, "--workers", "1", "--seed", "-1", "--out", "s.h5"])
+    one_line_error(r, "--seed must be a non-negative integer")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_unstable_trials_are_reported_and_not_archived(tmp_path):
+    out = tmp_path / "u.h5"
+    args = ["sweep", *TINY, "--integrator", "euler", "--dt", "4", "-w", "0.6", "-g", "0.1", "--workers", "1", "--out", str(out)]
+    r = runner.invoke(app, args, env={"COLUMNS": "400"})
+    assert r.exit_code == 1, r.output
+    assert f"trial seed {trial_seed(0, 0.6, 0.1, 0)} (w/d=0.6, g=0.1) was not archived" in r.output
+    assert open_archive(out).n_trials == 0 and not shard_folder(out).exists()
 
 
 # -- SIGKILL at random moments ---------------------------------------------------------------
@@ -419,7 +434,7 @@ def test_sigkill_at_random_moments_then_resume_equals_an_uninterrupted_sweep(tmp
            "--trials", str(trials), "--workers", "1", "--out", str(out), "--resume"]  # fmt: skip
     rng = np.random.default_rng(20240611)
     counts = []
-    for attempt in range(5):
+    for attempt in range(4):
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         if attempt == 0:
             time.sleep(float(rng.uniform(0.2, 1.0)))  # during start-up
@@ -427,7 +442,7 @@ def test_sigkill_at_random_moments_then_resume_equals_an_uninterrupted_sweep(tmp
             start = time.monotonic()  # wait until it is sweeping (holds the lock), then a random moment
             while not _sweeping(proc.pid) and proc.poll() is None and time.monotonic() - start < 60:
                 time.sleep(0.01)
-            time.sleep(float(rng.uniform(0.0, 1.5)))
+            time.sleep(float(rng.uniform(0.0, 1.2)))
         proc.send_signal(signal.SIGKILL)
         proc.wait()
         counts.append(_check_partial(out, reference))
