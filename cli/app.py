@@ -18,6 +18,7 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,  # help texts write defaults as [default]; not markup
 )
 
 COMMAND_MODULES = ("sim", "sweep", "verify", "info", "fit", "figures", "show", "bench")

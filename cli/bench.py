@@ -9,7 +9,9 @@ from rich.table import Table
 
 from hopper.cli.common import console, fail, user_errors
 
-bench_app = typer.Typer(help="Benchmarks: particle-steps per second, speed against accuracy.", no_args_is_help=True)
+bench_app = typer.Typer(
+    help="Benchmarks: particle-steps per second, speed against accuracy.", no_args_is_help=True, rich_markup_mode=None
+)
 
 
 def _int_list(text: str, name: str) -> list[int]:
