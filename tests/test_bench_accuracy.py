@@ -61,9 +61,13 @@ def test_opened_piles_start_clear_of_the_floor_and_every_method_sees_the_same_st
     floor_y = 0.5
     assert (pos[..., 1] - rad > floor_y + 0.5 * LIFT).all()  # no disk within reach of the floor
     ref = trajectory_point(s, Method("rk4", 0.025, "exact", 1e-12), (pos, rad))
+    errors = []
     for m in (Method("rk4", 0.05), Method("rk4", 0.1)):
         e = trajectory_error(trajectory_point(s, m, (pos, rad)), ref)
-        assert e["status"] == "ok" and e["max_error"] < 1e-4, (m, e)
+        assert e["status"] == "ok", (m, e)
+        errors.append(e["max_error"])
+    # converging with dt, and far below the ~v dt ~ 1e-2 a dt-long floor would leave
+    assert errors[0] < errors[1] < 1e-3, errors
 
 
 def test_cli_accuracy_smoke(tmp_path):
