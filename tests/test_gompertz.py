@@ -209,3 +209,14 @@ def test_hazard_table_matches_the_gompertz_prediction():
     for b in bins:
         pred = fit.clog_probability_next(b.n_left_start, 50)
         assert b.low < pred < b.high or abs(b.probability - pred) < 0.1 * pred
+
+
+def test_degenerate_sample_with_b_at_its_bound_gives_a_fit_not_a_crash():
+    """All clogs at n = 0 but one at n = 1 (a narrow exit): b runs to its lower
+    bound, h0 underflows; the fit must still return, with open h0 intervals."""
+    from hopper.analysis.gompertz import fit_gompertz
+
+    n = np.array([0.0] * 11 + [1.0])
+    fit = fit_gompertz(n, np.ones(12, dtype=bool), 100)
+    assert fit.b < 0
+    assert np.isnan(fit.h0_ci[0]) or fit.h0_ci[0] >= 0

@@ -166,6 +166,8 @@ def _profile_end(deviance, psi_hat: float, direction: float, step: float, limit:
         if direction * (outer - limit) >= 0:
             outer = limit
         if deviance(outer) > q:
+            if not np.isfinite(deviance(inner)):
+                return outer  # degenerate likelihood (b at its bound): report the bracket
             return optimize.brentq(lambda p: deviance(p) - q, inner, outer, xtol=1e-10 * max(1.0, abs(psi_hat)))
         if outer == limit:
             return limit
@@ -226,9 +228,12 @@ def fit_gompertz(n: np.ndarray, clogged: np.ndarray, n0: float, level: float = 0
         def dev_log_h0(psi):  # ln lambda0 = ln h0 - N0 b
             return 2 * (l_max - like.max_over_b(lambda bb: psi - n0 * bb, -like.b_bound))
 
-        log_h0 = float(np.log(h0))
-        h0_ci = _exp_ends(*(_profile_end(dev_log_h0, log_h0, d, 0.25, log_h0 + d * _LOG_SPAN, q) for d in (-1.0, 1.0)),
-                          log_h0)
+        # h0 = lambda0 e^{N0 b} under- or overflows when b sits at its bound (all
+        # clogs at n ~ 0, say): no finite interval to profile then.
+        if 0.0 < h0 < np.inf:
+            log_h0 = float(np.log(h0))
+            h0_ci = _exp_ends(*(_profile_end(dev_log_h0, log_h0, d, 0.25, log_h0 + d * _LOG_SPAN, q) for d in (-1.0, 1.0)),
+                              log_h0)
         if b > 0:
             def dev_log_eta(psi):  # ln lambda0 = ln eta + ln b, b > 0
                 return 2 * (l_max - like.max_over_b(lambda bb: psi + np.log(bb), 1e-9 * b))
