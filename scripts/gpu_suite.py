@@ -128,12 +128,13 @@ def _():
 
 @section("bench_speed")
 def _():
-    trials = [1, 16, 128, 1024] if quick else [1, 16, 128, 1024, 4096]
-    particles = [800, 8000] if quick else [800, 8000, 80000]
-    rows = speed_suite("cuda", particles, trials, ["lagged", "exact"], 50 if quick else 100,
-                       progress=lambda r: print(json.dumps(r), flush=True))
-    report["sections"]["bench_speed_rows"] = rows
-    save()
+    rows = []
+    for solver, trials in (("lagged", [1, 16, 128, 1024, 4096]), ("exact", [1, 128, 1024])):
+        particles = [800, 8000] if quick else [800, 8000, 80000]
+        rows += speed_suite("cuda", particles, trials, [solver], 50 if quick else 100,
+                            progress=lambda r: print(json.dumps(r), flush=True))
+        report["sections"]["bench_speed_rows"] = rows
+        save()
     try:
         write_report(rows, out, report.get("commit", "unknown"))
     except ImportError as exc:  # no matplotlib on the GPU machine: chart drawn at home
