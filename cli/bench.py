@@ -161,31 +161,40 @@ def accuracy(
     report = accuracy_suite(setting, method_list, Method.parse(reference), Method.parse(campaign_reference),
                             workers or os.cpu_count() or 1, lambda line: console.print(line, highlight=False), camp_list)  # fmt: skip
     json_path, png_path = write_accuracy_report(report, out, git_commit(), dev.name)
-    table = Table(title=f"hopper bench accuracy ({dev.name}; N={particles}, g={g:g}, w/d={w_over_d:g})")
-    for col in ("method", "traj. error", "wall s", "force evals", "CG iters", "P_clog (95%)", "mean n (SE)", "same outcome", "within bars", "Pareto"):
-        table.add_column(col, justify="right")
-
     def fmt(x, spec):
         return "-" if x is None or not math.isfinite(x) else format(x, spec)
 
+    lines = [f"hopper bench accuracy ({dev.name}; N={particles}, g={g:g}, w/d={w_over_d:g}; "
+             f"trajectory t={trajectory_time:g} vs {report['reference']['label']})",
+             f"{'method':<31} {'traj.err':>9} {'wall s':>7} {'evals':>8} {'sweeps':>9} | {'camp s':>7} "
+             f"{'P_clog (95%)':>16} {'n (SE)':>11} {'arch':>5} {'same':>5} {'ok':>3}"]  # fmt: skip
     for r in report["rows"]:
         t, c = r["trajectory"], r.get("campaign", {})
-        p = ""
+        err = fmt(t.get("max_error"), ".2e") if t["status"] == "ok" else t["status"]
+        mark = ("*" if t.get("pareto_wall") or t.get("pareto_evals") else " ")
+        line = f"{r['label']:<31} {err:>9}{mark}{t['wall_s']:>7.2f} {t['force_evals']:>8} {t['sweeps']:>9} |"
         if "statistics" in c:
             st, cmp = c["statistics"], c["comparison"]
             lo, hi = st["p_clog_ci95"]
-            p = f"{fmt(st['p_clog'], '.2f')} ({fmt(lo, '.2f')}-{fmt(hi, '.2f')})"
-            n = f"{fmt(st['mean_n_clog'], '.1f')} ({fmt(st['se_n_clog'], '.1f')})"
-            same, within = fmt(cmp["same_outcome_fraction"], ".2f"), "yes" if cmp["within_error_bars"] else "NO"
-            wall = f"{t['wall_s']:.2f} / {c['wall_s']:.1f}"
-        else:
-            n, same, within = "-", "-", c.get("status", "-")
-            wall = f"{t['wall_s']:.2f}"
-        pareto = ("traj" if t.get("pareto_wall") else "") + (" camp" if c.get("pareto_wall") else "")
-        table.add_row(r["label"], fmt(t["max_error"], ".2e") if t["status"] == "ok" else t["status"], wall,
-                      str(t["force_evals"]), str(t["cg_iters"]), p, n, same, within, pareto)  # fmt: skip
-    console.print(table)
-    console.print("wall s: trajectory / campaign; force evals and CG iterations of the trajectory")
+            line += (f" {c['wall_s']:>7.1f} {fmt(st['p_clog'], '.2f'):>4} ({fmt(lo, '.2f')}-{fmt(hi, '.2f')})"
+                     f" {fmt(st['mean_n_clog'], '.1f'):>5} ({fmt(st['se_n_clog'], '.1f'):>3}) {fmt(st['mean_arch'], '.2f'):>5}"
+                     f" {fmt(cmp['same_outcome_fraction'], '.2f'):>5} {'yes' if cmp['within_error_bars'] else 'NO':>3}"
+                     + ("*" if c.get("pareto_wall") else ""))  # fmt: skip
+        elif c:
+            line += f" {c.get('status', '')}"
+        lines.append(line)
+    ref_c = report.get("campaign_reference")
+    if ref_c is not None:
+        st = ref_c["statistics"]
+        lo, hi = st["p_clog_ci95"]
+        lines.append(f"{'reference ' + ref_c['label']:<69} | {ref_c['wall_s']:>7.1f} {fmt(st['p_clog'], '.2f'):>4} "
+                     f"({fmt(lo, '.2f')}-{fmt(hi, '.2f')}) {fmt(st['mean_n_clog'], '.1f'):>5} ({fmt(st['se_n_clog'], '.1f'):>3}) "
+                     f"{fmt(st['mean_arch'], '.2f'):>5}")  # fmt: skip
+    for line in lines:
+        console.print(line, highlight=False, soft_wrap=True)
+    console.print("evals/sweeps: force evaluations / neighbour sweeps (evaluations + CG iterations) of the trajectory; "
+                  "same: fraction of seeds with the reference's outcome; ok: within 2 SE of the reference "
+                  "(P_clog, mean n, mean arch); *: on a Pareto front", highlight=False)  # fmt: skip
     console.print(f"wrote {json_path} and {png_path}")
 
 

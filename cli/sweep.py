@@ -79,30 +79,7 @@ def _archive_rows(outcome, spec):
     return rows
 
 
-def sweep_errors(command):
-    """Turn sweep, configuration and archive errors into a UserError (one line,
-    exit 2), with Rich markup escaped: messages name TOML tables like [scene]."""
-    import functools
-
-    @functools.wraps(command)
-    def wrapper(*args, **kwargs):
-        from rich.markup import escape
-
-        from hopper.archive import ArchiveError
-        from hopper.cli.common import UserError
-        from hopper.config import ConfigError
-        from hopper.sweep import SweepError
-
-        try:
-            return command(*args, **kwargs)
-        except (SweepError, ConfigError, ArchiveError, UserError) as exc:
-            raise UserError(escape(str(exc))) from None
-
-    return wrapper
-
-
 @user_errors
-@sweep_errors
 def sweep(
     config_file: Optional[Path] = typer.Option(None, "--config", "-c", help="TOML sweep file (see docs/campaigns.md); options given here override it."),
     w_over_d: Optional[str] = typer.Option(None, "--w-over-d", "-w", help=f"Exit widths w/d: {LIST_HELP} (default 1.6)."),

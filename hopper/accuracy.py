@@ -655,17 +655,35 @@ def compare_statistics(stats: dict, ref: dict, trials: list[dict], ref_trials: l
     by_seed = {t["seed"]: t for t in ref_trials}
     same = [t["outcome"] == by_seed[t["seed"]]["outcome"] for t in trials if t["seed"] in by_seed]
     dn_paired = [abs(t["n_out"] - by_seed[t["seed"]]["n_out"]) for t in trials if t["seed"] in by_seed]
+    both = [(t, by_seed[t["seed"]]) for t in trials if t["outcome"] == "clogged" and by_seed.get(t["seed"], {}).get("outcome") == "clogged"]
+
+    def paired(values):
+        v = np.asarray(values, float)
+        if len(v) < 2:
+            return (float(v.mean()) if len(v) else float("nan")), float("nan")
+        return float(v.mean()), float(v.std(ddof=1) / math.sqrt(len(v)))
+
+    pdn, pdn_se = paired([a["n_out"] - b["n_out"] for a, b in both])
+    pda, pda_se = paired([a["arch_size"] - b["arch_size"] for a, b in both if a["arch_size"] and b["arch_size"]])
     zp = z(dp, p_se(stats["p_clog"], n1), p_se(ref["p_clog"], n2))
     zn = z(dn, stats["se_n_clog"], ref["se_n_clog"]) if math.isfinite(dn) else float("nan")
+    da = stats["mean_arch"] - ref["mean_arch"]
+    za = z(da, stats["se_arch"], ref["se_arch"]) if math.isfinite(da) else float("nan")
     return {
         "d_p_clog": dp,
         "z_p_clog": zp,
         "d_mean_n": dn,
         "z_mean_n": zn,
-        "d_mean_arch": stats["mean_arch"] - ref["mean_arch"],
+        "d_mean_arch": da,
+        "z_mean_arch": za,
         "same_outcome_fraction": float(np.mean(same)) if same else float("nan"),
         "mean_abs_dn_paired": float(np.mean(dn_paired)) if dn_paired else float("nan"),
-        "within_error_bars": bool(zp <= 2.0 and (not math.isfinite(zn) or zn <= 2.0)),
+        "paired_clogs": len(both),
+        "paired_dn": pdn,
+        "paired_dn_se": pdn_se,
+        "paired_darch": pda,
+        "paired_darch_se": pda_se,
+        "within_error_bars": bool(zp <= 2.0 and all(not math.isfinite(x) or x <= 2.0 for x in (zn, za))),
     }
 
 
@@ -729,8 +747,8 @@ def accuracy_suite(
     workers = workers or os.cpu_count() or 1
     say = progress or (lambda s: None)
     t_start = time.perf_counter()
-    say(f"settling {setting.seeds} piles of {setting.n_particles} particles (g = {setting.g:g}, w/d = {setting.w_over_d:g})")
     n_piles = max(setting.seeds if setting.campaign else 0, setting.trajectory_seeds)
+    say(f"settling {n_piles} piles of {setting.n_particles} particles (g = {setting.g:g}, w/d = {setting.w_over_d:g})")
     all_seeds = list(range(n_piles))
     positions, radii = opened_piles(setting, all_seeds)
     traj_piles = (positions[: setting.trajectory_seeds], radii[: setting.trajectory_seeds])
@@ -816,10 +834,40 @@ def _style(method: dict):
     return colour, marker
 
 
+def campaign_error(comparison: dict) -> float:
+    """One number per campaign: the largest of |d P_clog|, |d mean n|, |d mean arch|
+    from the reference, in combined standard errors (those that exist)."""
+    zs = [_finite(comparison.get(k)) for k in ("z_p_clog", "z_mean_n", "z_mean_arch")]
+    zs = [z for z in zs if math.isfinite(z)]
+    return max(zs) if zs else float("nan")
+
+
+def mark_pareto(report: dict) -> None:
+    """Set pareto_wall / pareto_evals on every trajectory row and pareto_wall on every
+    campaign row: on the front of lowest error for a given cost."""
+    rows = report["rows"]
+    for key, cost in (("pareto_wall", "wall_s"), ("pareto_evals", "force_evals")):
+        idx = pareto_front([_finite(r["trajectory"][cost]) for r in rows], [_finite(r["trajectory"].get("max_error")) for r in rows])
+        for k, r in enumerate(rows):
+            r["trajectory"][key] = k in idx
+    camp_rows = [r for r in rows if "comparison" in r.get("campaign", {})]
+    errs = [campaign_error(r["campaign"]["comparison"]) for r in camp_rows]
+    for r, e in zip(camp_rows, errs):
+        r["campaign"]["error_z"] = e
+    idx = pareto_front([_finite(r["campaign"]["wall_s"]) for r in camp_rows], errs)
+    for k, r in enumerate(camp_rows):
+        r["campaign"]["pareto_wall"] = k in idx
+
+
 def write_accuracy_report(report: dict, out_dir, commit: str = "unknown", device_name: str = "cpu"):
-    """bench_accuracy.json and bench_accuracy.png (2 x 2 panels: trajectory error
-    against wall time and against force evaluations, each with its Pareto front;
-    P_clog and mean n at clog against wall time, with the reference's error bands)."""
+    """bench_accuracy.json and bench_accuracy.png.
+
+    The chart, 2 x 3 panels.  Top: trajectory error against wall time and against
+    force evaluations, and the campaign's error (largest deviation of P_clog, mean n
+    at clog, mean arch size from the reference, in combined standard errors) against
+    its wall time -- each with its Pareto front (filled markers, black staircase).
+    Bottom: P_clog (Wilson 95%), mean n at clog and mean arch size (+-2 SE) of every
+    campaign against its wall time, over the reference's band."""
     import datetime as _dt
     import json
     from pathlib import Path
@@ -828,67 +876,89 @@ def write_accuracy_report(report: dict, out_dir, commit: str = "unknown", device
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import NullFormatter
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    stamp = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+    stamp = report.get("date") or _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+    mark_pareto(report)
     rows = report["rows"]
-    for key, cost in (("pareto_wall", "wall_s"), ("pareto_evals", "force_evals")):
-        idx = pareto_front([_finite(r["trajectory"][cost]) for r in rows], [_finite(r["trajectory"]["max_error"]) for r in rows])
-        for k, r in enumerate(rows):
-            r["trajectory"][key] = k in idx
-    if any("comparison" in r.get("campaign", {}) for r in rows):
-        camp_rows = [r for r in rows if "comparison" in r.get("campaign", {})]
-        err = [max(_finite(r["campaign"]["comparison"]["z_p_clog"]), _finite(r["campaign"]["comparison"]["z_mean_n"]) if math.isfinite(_finite(r["campaign"]["comparison"]["z_mean_n"])) else 0.0) for r in camp_rows]
-        idx = pareto_front([_finite(r["campaign"]["wall_s"]) for r in camp_rows], err)
-        for k, r in enumerate(camp_rows):
-            r["campaign"]["pareto_wall"] = k in idx
-    doc = {"date": stamp, "commit": commit, "device_name": device_name, **report}
+    doc = {**report, "date": stamp, "commit": report.get("commit", commit), "device_name": report.get("device_name", device_name)}
+    commit, device_name = doc["commit"], doc["device_name"]
     json_path = out_dir / "bench_accuracy.json"
     json_path.write_text(json.dumps(_json_safe(doc), indent=2))
 
-    fig, axes = plt.subplots(2, 2, figsize=(13, 10))
+    fig, axes = plt.subplots(2, 3, figsize=(18, 10.5))
     s = report["setting"]
-    for ax, cost, key, xlabel in ((axes[0, 0], "wall_s", "pareto_wall", "wall time [s]"),
-                                  (axes[0, 1], "force_evals", "pareto_evals", "force evaluations (RK stages / implicit steps)")):  # fmt: skip
-        front = []
-        for r in rows:
-            t = r["trajectory"]
-            x, y = _finite(t[cost]), _finite(t["max_error"])
-            if not math.isfinite(y):
-                continue
-            c, mk = _style(r["method"])
-            ax.plot(x, y, mk, color=c, ms=7, mfc="none" if not t[key] else c)
-            ax.annotate(r["label"], (x, y), fontsize=6, xytext=(3, 2), textcoords="offset points")
-            if t[key]:
-                front.append((x, y))
-        unstable = [r["label"] for r in rows if r["trajectory"].get("status") == "unstable"]
+
+    def staircase(ax, front):
         if front:
             front.sort()
             xs, ys = zip(*front)
             ax.step(xs, ys, where="post", color="k", lw=1, alpha=0.6, label="Pareto front (filled)")
+
+    for ax, cost, key, xlabel in ((axes[0, 0], "wall_s", "pareto_wall", "wall time of the trajectory [s]"),
+                                  (axes[0, 1], "force_evals", "pareto_evals", "force evaluations (RK stages; implicit: steps)")):  # fmt: skip
+        front = []
+        for r in rows:
+            t = r["trajectory"]
+            x, y = _finite(t[cost]), _finite(t.get("max_error"))
+            if not math.isfinite(y):
+                continue
+            c, mk = _style(r["method"])
+            ax.plot(x, y, mk, color=c, ms=7, mfc=c if t[key] else "none")
+            ax.annotate(r["label"], (x, y), fontsize=6, xytext=(3, 2), textcoords="offset points")
+            if t[key]:
+                front.append((x, y))
+        staircase(ax, front)
+        unstable = [r["label"] for r in rows if r["trajectory"].get("status") == "unstable"]
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_xlabel(xlabel)
         ax.set_ylabel("max position error at t = %g [<R>]" % s["trajectory_time"])
-        ax.grid(True, which="both", alpha=0.3)
         if unstable:
             ax.text(0.01, 0.01, "unstable (not shown): " + "; ".join(unstable), transform=ax.transAxes, fontsize=6, va="bottom")
         ax.legend(fontsize=7, loc="upper right")
     ref_c = report.get("campaign_reference")
-    for ax, stat, err, ylabel in ((axes[1, 0], "p_clog", "p_clog_ci95", "P_clog (Wilson 95%)"),
-                                  (axes[1, 1], "mean_n_clog", "se_n_clog", "mean n at clog (+- 2 SE)")):  # fmt: skip
+    ax = axes[0, 2]
+    front = []
+    for r in rows:
+        cp = r.get("campaign", {})
+        if "error_z" not in cp or not math.isfinite(_finite(cp["error_z"])):
+            continue
+        x, y = _finite(cp["wall_s"]), max(_finite(cp["error_z"]), 1e-2)
+        c, mk = _style(r["method"])
+        ax.plot(x, y, mk, color=c, ms=7, mfc=c if cp.get("pareto_wall") else "none")
+        ax.annotate(r["label"], (x, y), fontsize=6, xytext=(3, 2), textcoords="offset points")
+        if cp.get("pareto_wall"):
+            front.append((x, y))
+    staircase(ax, front)
+    ax.axhline(2.0, color="tab:red", lw=0.8, ls="--", label="2 standard errors")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("wall time of the campaign [s]")
+    ax.set_ylabel("campaign error: max |difference| / combined SE\n(P_clog, mean n at clog, mean arch size)")
+    ax.legend(fontsize=7, loc="upper right")
+    if ref_c is None:
+        ax.text(0.5, 0.5, "no campaign in this run", ha="center", transform=ax.transAxes)
+    panels = ((axes[1, 0], "p_clog", "p_clog_ci95", "P_clog (Wilson 95%)"),
+              (axes[1, 1], "mean_n_clog", "se_n_clog", "mean n at clog (+-2 SE)"),
+              (axes[1, 2], "mean_arch", "se_arch", "mean arch size (+-2 SE)"))  # fmt: skip
+    for ax, stat, err, ylabel in panels:
+        ax.set_xlabel("wall time of the campaign [s]")
+        ax.set_ylabel(ylabel)
         if ref_c is None:
             ax.text(0.5, 0.5, "no campaign in this run", ha="center", transform=ax.transAxes)
             continue
         rs = ref_c["statistics"]
         if stat == "p_clog":
-            lo, hi = rs[err]
+            lo, hi = (_finite(v) for v in rs[err])
         else:
-            lo, hi = rs[stat] - 2 * _finite(rs[err]), rs[stat] + 2 * _finite(rs[err])
-        if math.isfinite(_finite(lo)) and math.isfinite(_finite(hi)):
+            lo, hi = _finite(rs[stat]) - 2 * _finite(rs[err]), _finite(rs[stat]) + 2 * _finite(rs[err])
+        if math.isfinite(lo) and math.isfinite(hi):
             ax.axhspan(lo, hi, color="k", alpha=0.1, label=f"reference {ref_c['label']}")
-        ax.axhline(_finite(rs[stat]), color="k", lw=1)
+        if math.isfinite(_finite(rs[stat])):
+            ax.axhline(_finite(rs[stat]), color="k", lw=1)
         for r in rows:
             cp = r.get("campaign", {})
             if "statistics" not in cp:
@@ -902,28 +972,34 @@ def write_accuracy_report(report: dict, out_dir, commit: str = "unknown", device
             else:
                 yerr = 2 * _finite(st[err]) if math.isfinite(_finite(st[err])) else 0.0
             c, mk = _style(r["method"])
-            filled = cp.get("pareto_wall", False)
-            ax.errorbar(x, y, yerr=yerr, fmt=mk, color=c, ms=6, mfc=c if filled else "none", capsize=2, lw=0.8)
+            ax.errorbar(x, y, yerr=yerr, fmt=mk, color=c, ms=6, mfc=c if cp.get("pareto_wall") else "none", capsize=2, lw=0.8)
             ax.annotate(r["label"], (x, y), fontsize=6, xytext=(3, 2), textcoords="offset points")
         ax.set_xscale("log")
-        ax.set_xlabel("wall time of the campaign [s]")
-        ax.set_ylabel(ylabel)
-        ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7, loc="best")
-    from matplotlib.ticker import NullFormatter
-
     for ax in axes.flat:
+        ax.grid(True, which="both", alpha=0.3)
         ax.xaxis.set_minor_formatter(NullFormatter())
+    ncamp = s["seeds"] if s["campaign"] else 0
     fig.suptitle(
-        f"hopper bench accuracy: N = {s['n_particles']}, g = {s['g']:g}, w/d = {s['w_over_d']:g}, "
-        f"{s['trajectory_seeds']} trajectory seeds, {s['seeds'] if s['campaign'] else 0} campaign seeds; "
-        f"{device_name} ({stamp[:10]}, {commit[:8]})\n"
+        f"hopper bench accuracy: N = {s['n_particles']}, g = {s['g']:g}, w/d = {s['w_over_d']:g}, X = {s['half_width']:g}; "
+        f"trajectory: {s['trajectory_seeds']} seeds, t = {s['trajectory_time']:g}, reference {report['reference']['label']}; "
+        f"campaign: {ncamp} seeds; {device_name} ({stamp[:10]}, {commit[:8]})\n"
         "colour: integrator (red Euler, orange Heun, blue RK4, green implicit); o exact, s lagged, ^ float32; "
-        "filled: on the Pareto front",
+        "filled: on the Pareto front (lowest error for its cost)",
         fontsize=9,
     )
     fig.tight_layout()
     png_path = out_dir / "bench_accuracy.png"
-    fig.savefig(png_path, dpi=120)
+    fig.savefig(png_path, dpi=110)
     plt.close(fig)
     return json_path, png_path
+
+
+def replot(json_path, out_dir=None):
+    """Rewrite bench_accuracy.png (and the JSON's Pareto flags) from a saved report."""
+    import json
+    from pathlib import Path
+
+    json_path = Path(json_path)
+    report = json.loads(json_path.read_text())
+    return write_accuracy_report(report, out_dir or json_path.parent)

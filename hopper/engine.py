@@ -27,7 +27,6 @@ from hopper.kernels.forces import WALL_INVERSE, WALL_LINEAR, force_functions
 from hopper.kernels.integrate import (
     CLOG_SPEED,
     CLOG_VY,
-    FLOWING,
     SETTLING,
     STATUS_NAMES,
     TABLEAUX,

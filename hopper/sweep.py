@@ -64,7 +64,7 @@ from hopper.config import ConfigError, Numerics, Physics, Protocol, Scene, SimCo
 # -- errors -------------------------------------------------------------------
 
 
-class SweepError(ValueError):
+class SweepError(ConfigError):
     """A sweep cannot run as asked (one-line message for the CLI)."""
 
 

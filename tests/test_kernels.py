@@ -1,7 +1,5 @@
 """Warp kernels against the brute-force NumPy reference, on random polydisperse piles."""
 
-from dataclasses import replace
-
 import numpy as np
 import pytest
 
