@@ -112,10 +112,6 @@ def float32_clog_speed(dt: float, g: float) -> float:
     return 2.0**-18 * (0.5 / dt + 0.25) / g * (1 + 1e-9)
 
 
-def available_integrators() -> tuple[str, ...]:
-    return tuple(INTEGRATORS)
-
-
 def default_methods() -> list[Method]:
     """The methods `hopper bench accuracy` compares by default."""
     ms = [Method("rk4", dt) for dt in (0.05, 0.1, 0.2, 0.4, 0.8)]
@@ -468,8 +464,7 @@ def float32_floor(n: int = 40, g: float = 0.05, half_width: float = 8.0, seed: i
     out["y_max"] = float(x64[:, 1].max())
     ymax = out["y_max"]
     ulp = 2.0 ** (math.floor(math.log2(ymax)) - 23)
-    out["stall_speed_estimate"] = 0.5 * ulp / dt
-    """Half an ulp of the highest coordinate per step: slower particles cannot move."""
+    out["stall_speed_estimate"] = 0.5 * ulp / dt  # half an ulp of the top coordinate per step: slower cannot move
     for key in ("float64", "float32_from_fill", "float32_from_equilibrium"):
         out[key + "_final"] = out[key][-1]
     return out
@@ -523,8 +518,8 @@ def opened_piles(setting: BenchSetting, seeds: Sequence[int]) -> tuple[np.ndarra
 
 
 def opened_config(setting: BenchSetting, method: Method) -> SimConfig:
-    """Open at the first step (settle_speed huge); float32 gets a clog criterion it
-    can meet only in the trajectory scene, where it is never tested."""
+    """The opened pile's configuration: open at the first step (settle_speed huge),
+    the bench's time budget."""
     return method.configure(scene_config(setting.n_particles, setting.half_width, settle_speed=1e300, max_time=setting.max_time))
 
 
@@ -888,7 +883,11 @@ def write_accuracy_report(report: dict, out_dir, commit: str = "unknown", device
     json_path = out_dir / "bench_accuracy.json"
     json_path.write_text(json.dumps(_json_safe(doc), indent=2))
 
-    fig, axes = plt.subplots(2, 3, figsize=(18, 10.5))
+    ref_c = report.get("campaign_reference")
+    if ref_c is None:
+        fig, axes = plt.subplots(1, 2, figsize=(13, 5.8), squeeze=False)
+    else:
+        fig, axes = plt.subplots(2, 3, figsize=(18, 10.5))
     s = report["setting"]
 
     def staircase(ax, front):
@@ -919,7 +918,11 @@ def write_accuracy_report(report: dict, out_dir, commit: str = "unknown", device
         if unstable:
             ax.text(0.01, 0.01, "unstable (not shown): " + "; ".join(unstable), transform=ax.transAxes, fontsize=6, va="bottom")
         ax.legend(fontsize=7, loc="upper right")
-    ref_c = report.get("campaign_reference")
+    for ax in axes.flat:
+        ax.grid(True, which="both", alpha=0.3)
+        ax.xaxis.set_minor_formatter(NullFormatter())
+    if ref_c is None:
+        return _finish(fig, report, device_name, stamp, commit, out_dir, json_path)
     ax = axes[0, 2]
     front = []
     for r in rows:
@@ -979,6 +982,13 @@ def write_accuracy_report(report: dict, out_dir, commit: str = "unknown", device
     for ax in axes.flat:
         ax.grid(True, which="both", alpha=0.3)
         ax.xaxis.set_minor_formatter(NullFormatter())
+    return _finish(fig, report, device_name, stamp, commit, out_dir, json_path)
+
+
+def _finish(fig, report, device_name, stamp, commit, out_dir, json_path):
+    import matplotlib.pyplot as plt
+
+    s = report["setting"]
     ncamp = s["seeds"] if s["campaign"] else 0
     fig.suptitle(
         f"hopper bench accuracy: N = {s['n_particles']}, g = {s['g']:g}, w/d = {s['w_over_d']:g}, X = {s['half_width']:g}; "

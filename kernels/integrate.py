@@ -99,6 +99,13 @@ def integrate_kernels(scalar):
         v_last[i] = v_stage[i]
         v_step[i] = ve
         speed = wp.length(ve)
+        # The rest tests read the larger of the step's mean velocity and its last
+        # stage's: past an explicit method's stability limit the step map can have
+        # a spurious fixed point, sum_s b_s k_s = 0 with the stages themselves far
+        # from rest; at a true rest every stage vanishes.
+        vs = v_stage[i]
+        rest_speed = wp.max(speed, wp.length(vs))
+        rest_vy = wp.max(wp.abs(ve[1]), wp.abs(vs[1]))
         # A step longer than half a radius or half the skin is a blow-up or a step
         # no neighbour list can follow.  NaN fails every comparison: this also
         # catches non-finite values.
@@ -114,12 +121,12 @@ def integrate_kernels(scalar):
             else:
                 wp.atomic_add(trial_in_hopper, t, 1)
                 if p[1] > scalar(0.0):
-                    vy = wp.abs(ve[1]) / g
+                    vy = rest_vy / g
                     wp.atomic_max(trial_vymax, t, vy)
                     if clog_component == CLOG_VY:
                         wp.atomic_max(trial_vmax, t, vy)
                     else:
-                        wp.atomic_max(trial_vmax, t, speed / g)
+                        wp.atomic_max(trial_vmax, t, rest_speed / g)
         if p[1] < removal_y:
             alive[i] = 0
         wp.atomic_max(chunk_vmax, 0, speed)

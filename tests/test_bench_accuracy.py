@@ -4,7 +4,6 @@ a tiny setting (the bench itself is not a unit test)."""
 import json
 import math
 
-import numpy as np
 import pytest
 from typer.testing import CliRunner
 

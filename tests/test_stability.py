@@ -109,7 +109,6 @@ def test_just_past_the_limit_the_engine_stops(pile):
     assert r["flagged"]
 
 
-@pytest.mark.xfail(strict=True, reason="the clog test reads the step's mean velocity, which is zero at a spurious fixed point")
 @pytest.mark.parametrize("integrator, dt", [("rk4", 2.2), ("heun", 1.5)])
 def test_a_spurious_rest_past_the_limit_is_not_reported_as_a_clog(integrator, dt):
     """A disk (R = 0.7) on both exit corners (w/d = 0.6), opened at once.  Past the
