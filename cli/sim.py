@@ -86,7 +86,7 @@ def sim(
     preset_name: str = typer.Option("paper", "--preset", help="paper (the paper's model) or weeks2017 (the 2017 reference code)."),
     dt: Optional[float] = typer.Option(None, "--dt", help="Time step [b<R>/F0] [preset: 0.1]."),
     solver: Optional[str] = typer.Option(None, "--solver", help="exact (CG to --tol) or lagged (one Jacobi sweep)."),
-    integrator: Optional[str] = typer.Option(None, "--integrator", help="euler, heun or rk4 [preset: rk4]."),
+    integrator: Optional[str] = typer.Option(None, "--integrator", help="euler, heun, rk4 or implicit (linearly implicit Euler, large dt) [preset: rk4]."),
     precision: Optional[str] = typer.Option(None, "--precision", help="float64 or float32 [float64]."),
     tol: Optional[float] = typer.Option(None, "--tol", help="Relative residual of the exact solve [1e-8]."),
     max_time: Optional[float] = typer.Option(None, "--max-time", help="Simulated time budget after opening [1e4/g]; past it: timeout."),
