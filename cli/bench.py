@@ -33,7 +33,7 @@ def speed(
     solvers: str = typer.Option("lagged,exact", "--solvers", help="Comma-separated: lagged, exact."),
     steps: int = typer.Option(200, "--steps", help="Timed steps per measurement."),
     precision: str = typer.Option("float64", "--precision", help="float64 or float32."),
-    integrator: str = typer.Option("rk4", "--integrator", help="euler, heun or rk4."),
+    integrator: str = typer.Option("rk4", "--integrator", help="euler, heun, rk4 or implicit."),
     out: Path = typer.Option(Path("bench"), "--out", "-o", help="Folder for bench_speed.json and bench_speed.png."),
 ) -> None:
     """Particle-steps per second against trials per launch and against N."""
@@ -48,8 +48,10 @@ def speed(
             raise fail(f"unknown solver {s!r}; choose lagged or exact")
     if precision not in ("float64", "float32"):
         raise fail(f"unknown precision {precision!r}; choose float64 or float32")
-    if integrator not in ("euler", "heun", "rk4"):
-        raise fail(f"unknown integrator {integrator!r}; choose euler, heun or rk4")
+    from hopper.config import INTEGRATORS
+
+    if integrator not in INTEGRATORS:
+        raise fail(f"unknown integrator {integrator!r}; choose one of: {', '.join(INTEGRATORS)}")
     if steps < 1:
         raise fail(f"--steps must be positive, got {steps}")
     table = Table(title=f"hopper bench speed ({device}, {precision}, {integrator})")
