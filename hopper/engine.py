@@ -487,7 +487,8 @@ class Simulation:
                     n = min(n, self.save_every - done_steps % self.save_every)
                 for _ in range(n):
                     self.launch_step()
-                if self.stale.numpy()[0] != 0 and snap is not None:
+                stale = bool(self.stale.numpy()[0])
+                if stale and snap is not None:
                     self.state.restore(snap)
                     chunk = max(1, chunk // 4)
                     continue
@@ -495,9 +496,9 @@ class Simulation:
                 if self.save_every is not None and done_steps % self.save_every == 0:
                     self._save_frame(running)
                 vmax = float(self.chunk_vmax.numpy()[0])
-                if self.stale.numpy()[0] != 0:
-                    # one step moved a particle past half the skin: far outside the
-                    # accuracy of any method; such trials are flagged by finalize_step
+                if stale:
+                    # one step moved a particle past half the skin: finalize_step has
+                    # flagged its trial unstable; the others go on one step a chunk
                     chunk = 1
                 else:
                     reach = 0.2 * self.config.numerics.skin / max(vmax * dt, 1e-300)
