@@ -118,6 +118,15 @@ def sim(
     if not out.parent.exists():
         raise fail(f"the folder of --out does not exist: {out.parent}")
     cfg = build_config(preset_name, particles, w_over_d, g, dt, solver, integrator, precision, tol, max_time, half_width, wall_angle)
+    from hopper.engine import explicit_dt_limit
+
+    limit = explicit_dt_limit(cfg)
+    if cfg.numerics.dt > limit:
+        err_console.print(
+            f"[yellow]warning:[/] dt = {cfg.numerics.dt:g} is past {cfg.numerics.integrator}'s linear stability limit "
+            f"{limit:.3g} for the stiffest contact (a small disk on a wall); runs may chatter or stop as unstable",
+            highlight=False, soft_wrap=True,
+        )
     prov = provenance(device, cfg.numerics.precision, command_line())
     existing = None
     if out.exists():

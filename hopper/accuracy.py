@@ -35,11 +35,9 @@ import numpy as np
 
 from hopper.config import INTEGRATORS, ConfigError, SimConfig, preset, validate
 from hopper.engine import Simulation, TrialSpec
+from hopper.kernels.integrate import STABILITY_BOUNDARY
 
-RK_STABILITY_BOUNDARY = {"euler": 2.0, "heun": 2.0, "rk4": 2.785293563405282}
-"""Where the real negative axis leaves the stability region of each explicit method:
-|R(z)| <= 1 for -boundary <= z <= 0 (R(z) = 1 + z, 1 + z + z^2/2, and the degree-4
-Taylor polynomial).  A mode decaying at rate lambda is stable for lambda dt <= boundary."""
+RK_STABILITY_BOUNDARY = STABILITY_BOUNDARY
 
 LIFT = 1.0
 """[<R>] Opened piles are lifted by this much so that no disk touches the floor at

@@ -28,6 +28,7 @@ from hopper.kernels.integrate import (
     CLOG_SPEED,
     CLOG_VY,
     SETTLING,
+    STABILITY_BOUNDARY,
     STATUS_NAMES,
     TABLEAUX,
     UNSTABLE,
@@ -52,6 +53,22 @@ class TrialSpec:
     w_over_d: float
     g: float
     seed: int
+
+
+def explicit_dt_limit(config: SimConfig) -> float:
+    """Largest dt at which every linear mode of the model is stable for the
+    configured explicit integrator (inf for the implicit one):
+    boundary / lambda_max, lambda_max = max(F0 / (2 b R_min), F0 / (c R_min^3)) —
+    a touching pair against its coupling, and a disk touching only a wall against
+    its drag (docs/numerics.md §2).  R_min is the clip 1 - clip_sigma * sd.  This
+    bound is for the exact solver; the lagged one measured ~0.66 of it."""
+    boundary = STABILITY_BOUNDARY.get(config.numerics.integrator)
+    if boundary is None:
+        return math.inf
+    s, p = config.scene, config.physics
+    r_min = 1.0 - s.clip_sigma * s.polydispersity
+    rate = max(p.F0 / (2.0 * p.b * r_min), p.F0 / (p.c * r_min**3))
+    return boundary / rate
 
 
 def resolve_device(name: str) -> wp.context.Device:

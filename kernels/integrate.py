@@ -47,6 +47,12 @@ class Tableau:
         return len(self.b)
 
 
+STABILITY_BOUNDARY = {"euler": 2.0, "heun": 2.0, "rk4": 2.785293563405282}
+"""Where the real negative axis leaves the stability region of each explicit method:
+|R(z)| <= 1 for -boundary <= z <= 0 (R(z) = 1 + z, 1 + z + z^2/2, and the degree-4
+Taylor polynomial).  A mode decaying at rate lambda is stable for lambda dt <= boundary.
+The implicit method has none (A-stable on these modes)."""
+
 TABLEAUX = {
     "euler": Tableau("euler", (0.0,), (1.0,), 1),
     "heun": Tableau("heun", (0.0, 1.0), (0.5, 0.5), 2),

@@ -80,3 +80,22 @@ def test_bench_speed_prints_particle_steps_and_writes_json(tmp_path):
     rows = json.loads((tmp_path / "bench_speed.json").read_text())["rows"]
     assert rows[0]["n_particles"] == 100 and rows[0]["particle_steps_per_s"] > 0
     assert (tmp_path / "bench_speed.png").stat().st_size > 0
+
+
+def test_explicit_dt_limit_matches_linear_theory_and_sim_warns_past_it(tmp_path):
+    """boundary / max(F0/(2 b R_min), F0/(c R_min^3)), R_min = 0.7: the lone small
+    disk on a wall, 1/R_min^3 = 2.915 (measured in docs/numerics.md: 0.686, 0.955)."""
+    from dataclasses import replace
+
+    from hopper.config import preset
+    from hopper.engine import explicit_dt_limit
+
+    cfg = preset("paper")
+    limits = {i: explicit_dt_limit(replace(cfg, numerics=replace(cfg.numerics, integrator=i))) for i in ("euler", "heun", "rk4", "implicit")}
+    assert limits["euler"] == pytest.approx(2.0 * 0.7**3) and limits["heun"] == limits["euler"]
+    assert limits["rk4"] == pytest.approx(2.785293563405282 * 0.7**3)
+    assert limits["implicit"] == float("inf")
+    r = runner.invoke(app, ["sim", *TINY, "--w-over-d", "3", "--dt", "1.0", "--integrator", "rk4", "--out", str(tmp_path / "w.h5")])
+    assert "stability limit" in r.output
+    r = runner.invoke(app, ["sim", *TINY, "--w-over-d", "3", "--out", str(tmp_path / "ok.h5")])
+    assert r.exit_code == 0 and "stability limit" not in r.output
