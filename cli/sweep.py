@@ -102,7 +102,7 @@ def sweep(
     set_values: Optional[List[str]] = typer.Option(None, "--set", help="Any configuration field: section.field=VALUES, e.g. protocol.clog_speed=1e-9 (repeatable)."),
     device: str = typer.Option("cpu", "--device", "-d", help="cpu, cuda, cuda:k, or auto (each worker its GPU if it has one, else cpu)."),
     workers: int = typer.Option(0, "--workers", help="Worker processes (processes executor, Dask LocalCluster) (0: one per core)."),
-    batch: Optional[int] = typer.Option(None, "--batch", help="Seeds per task (cpu: 1, cuda: a condition's missing trials up to 4096, auto: 64)."),
+    batch: Optional[int] = typer.Option(None, "--batch", help="Trials per task (cpu: 1; cuda: every missing trial of the archive, conditions mixed, up to 4096 trials or 4e6 particles per launch; auto: 64)."),
     executor: str = typer.Option("auto", "--executor", help="auto, inline, processes or dask (default auto: dask with --scheduler, else inline for one worker or CUDA, else processes)."),
     scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Address of a Dask scheduler (tcp://host:8786): run the tasks on its workers."),
     shard_dir: Optional[Path] = typer.Option(None, "--shard-dir", help="Where workers write shards (default beside the archive); must be shared by the client and every worker."),

@@ -46,7 +46,11 @@ class CampaignSummary:
 
 
 def git_commit() -> str:
-    """The package's git commit (with '+dirty' if the tree has changes), or 'unknown'."""
+    """The package's git commit (with '+dirty' if the tree has changes), or 'unknown';
+    HOPPER_GIT_COMMIT names it for an install without its git tree (a wheel
+    carried to a GPU machine)."""
+    if os.environ.get("HOPPER_GIT_COMMIT"):
+        return os.environ["HOPPER_GIT_COMMIT"]
     here = Path(__file__).resolve().parent
     try:
         commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5)
@@ -106,6 +110,10 @@ def _run_batch(config_json: str, specs: Sequence[TrialSpec], device: str, save_e
     return Simulation(SimConfig.from_json(config_json), specs, device, save_every=save_every).run()
 
 
+FLUSH_SECONDS = 20.0
+"""An in-process batch archives the trials that ended at most this often."""
+
+
 def default_batch_size(device: str, n_trials: int, workers: int) -> int:
     """CPU: one trial per task, so that workers stay busy and each finished trial
     is archived at once.  CUDA: every trial in one launch (up to 4096)."""
@@ -152,7 +160,20 @@ def run_campaign(
 
     if workers <= 1 or device.startswith("cuda") or len(batches) == 1:
         for batch in batches:
-            finish(Simulation(config, batch, device, save_every=save_every).run())
+            # archive trials as they end (at most every FLUSH_SECONDS), so that a
+            # long launch killed midway keeps what finished
+            ended: list[TrialResult] = []
+            last = [time.perf_counter()]
+
+            def on_finished(results: list[TrialResult]) -> None:
+                ended.extend(results)
+                if time.perf_counter() - last[0] >= FLUSH_SECONDS:
+                    finish(ended[:])
+                    ended.clear()
+                    last[0] = time.perf_counter()
+
+            Simulation(config, batch, device, save_every=save_every).run(on_finished=on_finished)
+            finish(ended)
     else:
         ctx = multiprocessing.get_context("spawn")
         with futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:

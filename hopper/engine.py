@@ -199,6 +199,7 @@ class Simulation:
         self.save_every = save_every
         self._frames: list[list[np.ndarray]] = [[] for _ in self.trials]
         self._frame_steps: list[list[int]] = [[] for _ in self.trials]
+        self._reported = np.zeros(len(self.trials), dtype=bool)  # handed to on_finished
 
     # -- set-up -------------------------------------------------------------------
     def _setup_model(self) -> None:
@@ -479,11 +480,19 @@ class Simulation:
             return self.vbuf[0].numpy().astype(np.float64)
 
     # -- the loop -------------------------------------------------------------------
-    def run(self, progress: Callable[[np.ndarray, np.ndarray], None] | None = None, max_steps: int | None = None) -> list[TrialResult]:
+    def run(
+        self,
+        progress: Callable[[np.ndarray, np.ndarray], None] | None = None,
+        max_steps: int | None = None,
+        on_finished: Callable[[list[TrialResult]], None] | None = None,
+    ) -> list[TrialResult]:
         """Run until every trial has ended; return one result per trial, in order.
 
         progress(status (T,) int32, remaining (T,) int32) is called after every chunk.
         max_steps: stop after this many steps of the batch (for benchmarks).
+        on_finished(results): called after a chunk with the trials that ended in it
+        (each trial once), so that a long batch archives its early finishers
+        while the rest run on (nothing finished is lost if the run is killed).
         """
         st = self.state
         dt = self.config.numerics.dt
@@ -493,6 +502,13 @@ class Simulation:
         with wp.ScopedDevice(self.device):
             while True:
                 running = st.trial_running.numpy()
+                if on_finished is not None:
+                    ended = np.flatnonzero((running == 0) & ~self._reported)
+                    if len(ended):
+                        self._reported[ended] = True
+                        self.wall_time += time.perf_counter() - t0
+                        t0 = time.perf_counter()
+                        on_finished(self.results(ended))
                 if not running.any() or (max_steps is not None and done_steps >= max_steps):
                     break
                 self.rebuild_lists()
@@ -538,7 +554,8 @@ class Simulation:
             self._frame_steps[k].append(int(steps[k]))
 
     # -- results --------------------------------------------------------------------
-    def results(self) -> list[TrialResult]:
+    def results(self, indices: Sequence[int] | None = None) -> list[TrialResult]:
+        """The trials' results (all, or those at `indices`, in that order)."""
         st = self.state
         N = st.N
         status = st.trial_status.numpy()
@@ -552,7 +569,8 @@ class Simulation:
         exited = st.exited.numpy().reshape(st.T, N)
         exit_time = st.exit_time.numpy().reshape(st.T, N)
         out = []
-        for k, spec in enumerate(self.trials):
+        for k in range(len(self.trials)) if indices is None else indices:
+            spec = self.trials[k]
             code = int(status[k])
             outcome = STATUS_NAMES.get(code, "running")
             keep = np.flatnonzero(exited[k] == 0).astype(np.int32)

@@ -31,12 +31,18 @@ pairs still missing.  Deduplication at the merge makes a trial that was run twic
 (a Dask retry, an orphaned worker) harmless.  A lock file in the shard folder
 keeps two sweeps from writing one archive.
 
-Execution (:func:`run_sweep`).  Tasks are (condition, seed batch).  ``inline``
-runs them in this process, ``processes`` in one spawned worker process per core
-(Warp's CPU kernels are single-threaded), ``dask`` on a Dask cluster: the one at
+Execution (:func:`run_sweep`).  Tasks are batches of (w/d, g, seed) trials of
+one archive, taken round-robin over its conditions (a partial sweep has even
+counts per point); on the CPU one trial per task, on CUDA up to a launch's worth
+of every condition together (a batch may mix conditions: one launch of 2,000
+trials keeps the GPU busier than ten of 200).  ``inline`` runs them in this
+process, ``processes`` in one spawned worker process per core (Warp's CPU
+kernels are single-threaded), ``dask`` on a Dask cluster: the one at
 ``scheduler`` or a LocalCluster of ``workers`` single-threaded processes.  A CPU
 worker runs a task one trial at a time (each archived at once); a CUDA worker
-runs its whole batch in one launch.
+runs its whole batch in one launch and archives trials to its shard as they end
+(at most every ``SHARD_FLUSH_SECONDS``), so a killed launch loses only the
+trials still running.
 """
 
 from __future__ import annotations
@@ -536,14 +542,13 @@ def plan_campaigns(spec: SweepSpec) -> list[CampaignPlan]:
 
 @dataclass(frozen=True)
 class Task:
-    """A worker's unit of work: trials of one condition of one archive."""
+    """A worker's unit of work: trials of one archive (conditions may differ)."""
 
     campaign: int
     """Index of the CampaignPlan."""
     config_json: str
-    w_over_d: float
-    g: float
-    seeds: tuple[int, ...]
+    trials: tuple[tuple[float, float, int], ...]
+    """(w/d, g, seed) of each trial."""
     device: str
     """'cpu', 'cuda', 'cuda:k', or 'auto' (the worker's GPU if it has one, else cpu)."""
     shard_dir: str
@@ -603,6 +608,12 @@ def _resolve_task_device(device: str) -> str:
     return "cuda" if wp.is_cuda_available() else "cpu"
 
 
+def _launches(device: str, specs: list) -> list[list]:
+    """How a worker splits its task into launches: on the CPU one trial each (a
+    CPU launch runs on one thread; each trial is archived as it ends), on CUDA one."""
+    return [specs[i : i + 1] for i in range(len(specs))] if device == "cpu" else [specs]
+
+
 def run_task(task: Task) -> TaskReport:
     """Run a task's trials and write them to a fresh shard; CPU: one trial at a
     time, each appended to the shard as soon as it ends; CUDA: all in one batch."""
@@ -620,24 +631,38 @@ def run_task(task: Task) -> TaskReport:
     config = SimConfig.from_json(task.config_json)
     device = _resolve_task_device(task.device)
     prov = {**_worker_provenance(device, config.numerics.precision), **task.provenance}
-    name = f"w{task.w_over_d!r}_g{task.g!r}_s{task.seeds[0]}-{len(task.seeds)}_{uuid.uuid4().hex[:12]}.h5"
+    w0, g0, s0 = task.trials[0]
+    name = f"w{w0!r}_g{g0!r}_s{s0}-{len(task.trials)}_{uuid.uuid4().hex[:12]}.h5"
     shard = os.path.join(task.shard_dir, re.sub(r"[^A-Za-z0-9._+-]", "-", name))
     report = TaskReport(task.campaign, None, host=platform.node(), device=prov.get("device", device))
-    specs = [TrialSpec(task.w_over_d, task.g, s) for s in task.seeds]
-    batches = [specs[i : i + 1] for i in range(len(specs))] if device == "cpu" else [specs]
-    for batch in batches:
-        t0 = time.perf_counter()
-        results = Simulation(config, batch, device).run()
+    specs = [TrialSpec(w, g, s) for w, g, s in task.trials]
+    unwritten: list = []
+    last_flush = time.perf_counter()
+
+    def flush() -> None:
+        nonlocal last_flush
         t1 = time.perf_counter()
-        good = [r for r in results if r.outcome != UNSTABLE]
+        good = [r for r in unwritten if r.outcome != UNSTABLE]
         if good:
             append_trials(shard, config, good, prov)
             report.shard = shard
-        report.sim_seconds += t1 - t0
-        report.write_seconds += time.perf_counter() - t1
-        for r in results:
+        for r in unwritten:
             summary = TrialSummary(r.w_over_d, r.g, r.seed, r.outcome, r.n_out, r.wall_time, r.steps * r.n_particles, r.message)
             (report.failures if r.outcome == UNSTABLE else report.trials).append(summary)
+        unwritten.clear()
+        last_flush = time.perf_counter()
+        report.write_seconds += last_flush - t1
+
+    def finished(results: list) -> None:
+        unwritten.extend(results)
+        if time.perf_counter() - last_flush >= SHARD_FLUSH_SECONDS:
+            flush()
+
+    t_start = time.perf_counter()
+    for batch in _launches(device, specs):
+        Simulation(config, batch, device).run(on_finished=finished)
+        flush()
+    report.sim_seconds = time.perf_counter() - t_start - report.write_seconds
     return report
 
 
@@ -773,15 +798,24 @@ def _locked(folder: Path, archive: Path) -> Iterator[None]:
 EXECUTORS = ("auto", "inline", "processes", "dask")
 
 
-def default_batch(device: str, missing: int) -> int:
-    """Seeds per task: cpu 1 (workers stay busy to the end); cuda the condition's
-    missing trials, at most 4096 (one launch); auto 64 (a CPU worker runs them one
-    by one, a GPU worker in one launch)."""
+SHARD_FLUSH_SECONDS = 20.0
+"""A CUDA worker appends the trials that ended to its shard at most this often."""
+
+CUDA_PARTICLES_PER_LAUNCH = 4_000_000
+"""Trials per CUDA task: as many as keep one launch under this many particles
+(~0.5 GB of float64 state; the throughput plateaus long before)."""
+
+
+def default_batch(device: str, missing: int, n_particles: int = 800) -> int:
+    """Trials per task: cpu 1 (workers stay busy to the end); cuda every missing
+    trial of the archive, at most CUDA_PARTICLES_PER_LAUNCH particles and 4096
+    trials (one launch); auto 64 (a CPU worker runs them one by one, a GPU worker
+    in one launch)."""
     if device == "cpu":
         return 1
     if device == "auto":
-        return min(missing, 64)
-    return max(1, min(missing, 4096))
+        return max(1, min(missing, 64))
+    return max(1, min(missing, 4096, CUDA_PARTICLES_PER_LAUNCH // max(n_particles, 1)))
 
 
 def resolve_executor(executor: str, device: str, workers: int, scheduler: str | None) -> str:
@@ -1058,20 +1092,18 @@ def run_sweep(
             for w, g, s in planned:
                 if (w, g, s) not in present:
                     missing.setdefault((w, g), []).append(s)
-            tasks: list[Task] = []
-            for (w, g), seeds in missing.items():
-                size = batch or default_batch(device, len(seeds))
-                for j in range(0, len(seeds), size):
-                    tasks.append(Task(i, plan.config.to_json(), w, g, tuple(seeds[j : j + size]), device, str(folder), prov_extra))
-            tasks_by_plan.append(tasks)
-        # interleave: every condition's first batch, then every second one, ... (a
-        # partial sweep has even counts per point)
-        by_condition: dict[tuple[int, float, float], list[Task]] = {}
-        for tasks in tasks_by_plan:
-            for t in tasks:
-                by_condition.setdefault((t.campaign, t.w_over_d, t.g), []).append(t)
-        queues = list(by_condition.values())
-        order = [q[j] for j in range(max((len(q) for q in queues), default=0)) for q in queues if j < len(q)]
+            # round-robin over the conditions: every condition's first missing seed,
+            # then every second one, ... (a partial sweep has even counts per point)
+            queues = list(missing.values())
+            conditions = list(missing)
+            pairs = [(*conditions[c], q[j]) for j in range(max(map(len, queues), default=0)) for c, q in enumerate(queues) if j < len(q)]
+            size = batch or default_batch(device, len(pairs), plan.config.scene.n_particles)
+            tasks_by_plan.append([
+                Task(i, plan.config.to_json(), tuple(pairs[j : j + size]), device, str(folder), prov_extra)
+                for j in range(0, len(pairs), size)
+            ])  # fmt: skip
+        # interleave the archives' tasks: every archive's first task, then every second one, ...
+        order = [q[j] for j in range(max(map(len, tasks_by_plan), default=0)) for q in tasks_by_plan if j < len(q)]
         if on_start is not None:
             on_start(outcomes)
 

@@ -131,7 +131,7 @@ def _():
     rows = []
     for solver, trials in (("lagged", [1, 16, 128, 1024, 4096]), ("exact", [1, 128, 1024])):
         particles = [800, 8000] if quick else [800, 8000, 80000]
-        rows += speed_suite("cuda", particles, trials, [solver], 50 if quick else 100,
+        rows += speed_suite("cuda", particles, trials, [solver], 200,
                             progress=lambda r: print(json.dumps(r), flush=True))
         report["sections"]["bench_speed_rows"] = rows
         save()
@@ -140,6 +140,41 @@ def _():
     except ImportError as exc:  # no matplotlib on the GPU machine: chart drawn at home
         print("no chart:", exc)
     return rows
+
+
+@section("bandwidth_probe")
+def _():
+    """The device's streaming bandwidth (a copy of 1 GiB), and the time of each
+    kernel of one lagged RK4 step at 1024 x 800 (CUDA events per launch)."""
+    n = 1 << 27
+    a = wp.zeros(n, dtype=wp.float64, device="cuda")
+    b = wp.zeros(n, dtype=wp.float64, device="cuda")
+    wp.copy(b, a)
+    wp.synchronize()
+    t0 = time.perf_counter()
+    for _ in range(20):
+        wp.copy(b, a)
+    wp.synchronize()
+    copy_gbs = 20 * 2 * n * 8 / (time.perf_counter() - t0) / 1e9
+    base = preset("paper")
+    cfg = replace(base, numerics=replace(base.numerics, solver="lagged"))
+    from hopper.bench import dense_pile, scaled_scene
+    cfg = scaled_scene(cfg, 800)
+    cfg = replace(cfg, protocol=replace(cfg.protocol, settle_speed=1e-300, clog_speed=1.0))
+    piles = [dense_pile(cfg, k) for k in range(1024)]
+    sim = Simulation(cfg, [TrialSpec(cfg.scene.w_over_d, cfg.physics.g, k) for k in range(1024)], "cuda",
+                     initial=(np.stack([p for p, _ in piles]), np.stack([r for _, r in piles])))
+    sim.run(max_steps=20)
+    with wp.ScopedDevice("cuda"):
+        with wp.ScopedTimer("step", print=False, cuda_filter=wp.TIMING_KERNEL, synchronize=True) as timer:
+            for _ in range(10):
+                sim.step()
+    per_kernel = {}
+    for r in timer.timing_results:
+        per_kernel.setdefault(r.name, []).append(r.elapsed)
+    return {"copy_GB_per_s": copy_gbs, "particles": 1024 * 800,
+            "kernel_ms_per_step": {k: sum(v) / 10 for k, v in per_kernel.items()},
+            "launches_per_step": len(timer.timing_results) / 10}
 
 
 @section("bench_implicit_and_float32")

@@ -86,3 +86,23 @@ def test_saved_frames_follow_the_trial(small):
     assert np.isnan(r.frames[-1]).any() or r.frame_steps[-1] < r.steps  # removed particles are NaN
     first = r.frames[0]
     assert np.isfinite(first).all() and first[:, 1].min() > 0  # all in the hopper while settling
+
+
+def test_trials_are_handed_over_as_they_end(small):
+    """on_finished gets each trial once, in the chunk it ended, with the result
+    run() returns at the end."""
+    specs = [TrialSpec(3.0, G, 1), TrialSpec(0.6, G, 2), TrialSpec(1.5, G, 7)]
+    calls = []
+    sim = Simulation(small, specs, "cpu")
+    final = sim.run(on_finished=lambda results: calls.append((int(sim.state.trial_steps.numpy().max()), results)))
+    seen = [(r.seed, r.outcome) for _, batch in calls for r in batch]
+    assert sorted(seen) == sorted((r.seed, r.outcome) for r in final)
+    assert len(calls) >= 2  # the first to end was reported while others still ran
+    first_steps, first = calls[0]
+    assert first_steps < max(r.steps for r in final) and len(first) < len(specs)
+    by_seed = {r.seed: r for _, batch in calls for r in batch}
+    for r in final:
+        early = by_seed[r.seed]
+        assert (early.outcome, early.steps, early.n_remaining) == (r.outcome, r.steps, r.n_remaining)
+        np.testing.assert_array_equal(early.final_positions, r.final_positions)
+        np.testing.assert_array_equal(early.exit_times, r.exit_times)

@@ -307,7 +307,7 @@ def test_resume_merges_leftover_shards_and_drops_duplicates(tmp_path):
     # and a shard whose trial is already in the archive (merged, then killed before deleting it)
     new_seed, old_seed = trial_seed(0, 0.6, 0.1, 1), trial_seed(0, 0.6, 0.1, 0)
     for seed in (new_seed, old_seed):
-        run_task(Task(0, plan.config.to_json(), 0.6, 0.1, (seed,), "cpu", str(folder), {"command_line": "killed"}))
+        run_task(Task(0, plan.config.to_json(), ((0.6, 0.1, seed),), "cpu", str(folder), {"command_line": "killed"}))
     assert len(list_shards(folder)) == 2
     reference = by_key(out)
     summary = run_sweep(spec, resume=True)
@@ -328,7 +328,7 @@ def test_shards_without_resume_are_refused_and_foreign_shards_are_not_merged(tmp
     plan = plan_campaigns(spec)[0]
     folder = shard_folder(out)
     folder.mkdir()
-    run_task(Task(0, plan.config.to_json(), 2.0, 0.1, (trial_seed(0, 2.0, 0.1, 0),), "cpu", str(folder), {}))
+    run_task(Task(0, plan.config.to_json(), ((2.0, 0.1, trial_seed(0, 2.0, 0.1, 0)),), "cpu", str(folder), {}))
     with pytest.raises(SweepError, match="holds shards of an interrupted sweep"):
         run_sweep(spec)
     other = plan_campaigns(tiny_spec(out, trials=1, **{"numerics.dt": (0.05,)}))[0]
@@ -452,3 +452,30 @@ def test_sigkill_at_random_moments_then_resume_equals_an_uninterrupted_sweep(tmp
     assert by_key(out) == reference  # exactly the planned trials, once each, identical
     assert open_archive(out).n_trials == 12
     assert not shard_folder(out).exists()
+
+
+def test_one_launch_of_mixed_conditions_archives_as_trials_end(tmp_path, monkeypatch):
+    """The CUDA task path (every missing trial of the archive, conditions mixed,
+    in one launch, shard appended as trials end) gives the per-trial results of
+    the one-trial-per-launch path; here on the CPU."""
+    import hopper.archive as archive_module
+    import hopper.sweep as sweep_module
+
+    reference = tmp_path / "ref.h5"
+    run_sweep(tiny_spec(reference, trials=3, w=(0.6, 2.0, 3.0)))
+    appended = []
+    original = archive_module.append_trials
+
+    def counting_append(path, config, results, prov):
+        if results and ".shards" in str(path):
+            appended.append(len(results))
+        return original(path, config, results, prov)
+
+    monkeypatch.setattr(archive_module, "append_trials", counting_append)
+    monkeypatch.setattr(sweep_module, "_launches", lambda device, specs: [specs])
+    monkeypatch.setattr(sweep_module, "SHARD_FLUSH_SECONDS", 0.0)
+    out = tmp_path / "mixed.h5"
+    summary = run_sweep(tiny_spec(out, trials=3, w=(0.6, 2.0, 3.0)), batch=9)
+    assert summary.campaigns[0].complete
+    assert len(appended) >= 2 and sum(appended) == 9  # one shard, grown while the launch ran
+    assert by_key(out) == by_key(reference)

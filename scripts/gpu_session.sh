@@ -1,0 +1,80 @@
+#!/usr/bin/env bash
+# One GPU session of hopper on the device machine (see docs/gpu.md).
+#
+#   bash scripts/gpu_session.sh setup       install the carried Warp wheel (.warp1-4), hopper's
+#                                           wheel (.whl) and the carried kernel cache (.wcache)
+#   bash scripts/gpu_session.sh tests       tests/test_cuda.py
+#   bash scripts/gpu_session.sh suite       scripts/gpu_suite.py (correctness + bench speed)
+#   bash scripts/gpu_session.sh campaigns   start the campaigns in the background (setsid)
+#   bash scripts/gpu_session.sh wait S      wait up to S seconds (less if all campaigns end), then snapshot
+#   bash scripts/gpu_session.sh snapshot    everything so far -> $OUT/session.tgz.NN (<= 15 MB parts)
+#
+# Campaigns resume (hopper sweep --resume) from whatever /tmp/camp holds, so a
+# later call on the same warm machine continues them; finished trials are merged
+# into the archives or sit in their .shards folders, both in the snapshot.
+set -u
+ROOT=$(pwd)
+CAMP=/tmp/camp
+mkdir -p "$CAMP"
+[ -f /tmp/hopper-env.sh ] && . /tmp/hopper-env.sh
+
+HOP=${HOP:-/tmp/site/bin/hopper}
+
+case "${1:-}" in
+setup)
+  set -e
+  bash .warp4/install.sh
+  python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/site .whl/*.whl
+  mkdir -p /tmp/wcache && { [ -d .wcache ] && cp -r .wcache/. /tmp/wcache/ || true; }
+  cat > /tmp/hopper-env.sh <<EOF
+export PYTHONPATH=/tmp/site:/tmp/warp-site
+export WARP_CACHE_PATH=/tmp/wcache
+export HOPPER_GIT_COMMIT=$(cat .commit 2>/dev/null || echo unknown)
+export PYTHONUNBUFFERED=1
+EOF
+  . /tmp/hopper-env.sh
+  nvidia-smi --query-gpu=name,memory.total,clocks.max.sm,clocks.max.memory,driver_version --format=csv | tee "$CAMP/nvidia_smi.csv"
+  $HOP --help > /dev/null && echo "hopper ok ($HOPPER_GIT_COMMIT)"
+  ;;
+tests)
+  # from /tmp, so that the repository's ./hopper (no kernels inside) does not shadow the wheel
+  (cd /tmp && python3 -m pytest -q -p no:cacheprovider "$ROOT/tests/test_cuda.py" 2>&1) | tee "$CAMP/test_cuda.log"
+  ;;
+suite)
+  timeout "${2:-330}" python3 scripts/gpu_suite.py "$CAMP/suite" --quick 2>&1 | tee "$CAMP/suite.log"
+  ;;
+campaigns)
+  cd "$CAMP"
+  common=(--device cuda --solver lagged --resume)
+  # 1: the committed CPU stand-ins again on CUDA (same seeds: a per-trial comparison),
+  #    then 200 particles at g = 1e-2 (N-dependence) and at g = 1e-3 (lower g)
+  setsid nohup bash -c "
+    $HOP sweep ${common[*]} --w-over-d 1.0,1.2,1.4,1.6,1.8,2.0 --g 0.05,0.02 --trials 16 --particles 100 --half-width 10 --seed 2026 --out $CAMP/cuda_N100_g002_g005.h5
+    $HOP sweep ${common[*]} --w-over-d 0.6,0.8,0.9 --g 0.02 --trials 12 --particles 100 --half-width 10 --seed 2027 --out $CAMP/cuda_N100_narrow_exit.h5
+    $HOP sweep ${common[*]} --w-over-d 1.25,1.4,1.6,1.8,2.0,2.2,2.4 --g 1e-2 --trials 150 --particles 200 --seed 2029 --out $CAMP/N200_g1e-2.h5
+    $HOP sweep ${common[*]} --w-over-d 1.8,2.1,2.4,2.7,3.0 --g 1e-3 --trials 100 --particles 200 --seed 2030 --out $CAMP/N200_g1e-3.h5
+  " > "$CAMP/queue1.log" 2>&1 < /dev/null &
+  # 2: the paper's scene (800 particles, X = 30) at g = 1e-2: the P_clog curve and Fig. 5's w/d
+  setsid nohup bash -c "
+    $HOP sweep ${common[*]} --w-over-d 1.25,1.4,1.6,1.8,2.0,2.2,2.4 --g 1e-2 --trials ${PAPER_TRIALS:-150} --seed 2028 --out $CAMP/paper_g1e-2.h5
+  " > "$CAMP/queue2.log" 2>&1 < /dev/null &
+  sleep 2
+  echo "started: $(pgrep -fc 'hopper sweep') sweeps"
+  ;;
+snapshot)
+  nvidia-smi --query-gpu=utilization.gpu,memory.used --format=csv,noheader > "$CAMP/nvidia_smi_now.txt" 2>&1
+  tail -c 3000 "$CAMP"/queue*.log 2>/dev/null | tr '\r' '\n' | tail -n 40
+  tar czf /tmp/session.tgz -C /tmp camp 2>/dev/null
+  split -b 15m -d -a 2 /tmp/session.tgz "$OUT/session.tgz."
+  ls -l "$OUT"
+  ;;
+wait)
+  end=$((SECONDS + ${2:-540}))
+  while [ $SECONDS -lt $end ] && pgrep -f "hopper sweep" > /dev/null; do sleep 5; done
+  bash "$0" snapshot
+  ;;
+*)
+  sed -n 2,15p "$0"
+  exit 2
+  ;;
+esac
