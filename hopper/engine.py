@@ -25,6 +25,8 @@ import warp as wp
 from hopper.config import ConfigError, SimConfig, validate
 from hopper.kernels.forces import WALL_INVERSE, WALL_LINEAR, force_functions
 from hopper.kernels.integrate import (
+    CHATTER,
+    CHATTER_STEPS,
     CLOG_SPEED,
     CLOG_VY,
     SETTLING,
@@ -110,6 +112,8 @@ class BatchState:
         self.exit_time = const(np.full(P, np.nan), wp.float64)
         self.v_last = zeros(vec2)  # last stage velocity of the previous step
         self.v_step = zeros(vec2)  # mean velocity of the previous step
+        self.reversals = zeros(wp.int32)  # consecutive reversals of v_step (chatter test)
+        self.reversal_speed = zeros(scalar)  # |v_step| when they began
         # trials
         g = np.array([t.g for t in trials])
         self.trial_g = const(g.astype(np_scalar), scalar)
@@ -129,7 +133,7 @@ class BatchState:
 
     # Arrays that a rolled-back chunk must restore.
     EVOLVING = (
-        "x", "alive", "exited", "exit_time", "v_last", "v_step",
+        "x", "alive", "exited", "exit_time", "v_last", "v_step", "reversals", "reversal_speed",
         "trial_status", "trial_running", "trial_floor", "trial_time", "trial_settle_time",
         "trial_steps", "trial_evals", "trial_cg_iters", "trial_cg_fail", "trial_remaining",
     )  # fmt: skip
@@ -441,7 +445,7 @@ class Simulation:
             inputs=[self.xbuf[last % 2], self.vbuf[last % 2], self.ksum, st.radius, st.trial_slot, st.trial_status,
                     st.trial_running, st.trial_time, st.trial_g, self.x_ref, S(num.dt), S(0.5 * num.skin),
                     S(pr.removal_y), CLOG_VY if pr.clog_component == "vy" else CLOG_SPEED],
-            outputs=[st.x, st.v_last, st.v_step, st.alive, st.exited, st.exit_time, self.trial_vmax, self.trial_vymax,
+            outputs=[st.x, st.v_last, st.v_step, st.reversals, st.reversal_speed, st.alive, st.exited, st.exit_time, self.trial_vmax, self.trial_vymax,
                      self.trial_in_hopper, self.trial_unstable, self.chunk_vmax, self.stale],
         )  # fmt: skip
         wp.launch(
@@ -568,6 +572,7 @@ class Simulation:
         x = st.x.numpy().astype(np.float64).reshape(st.T, N, 2)
         exited = st.exited.numpy().reshape(st.T, N)
         exit_time = st.exit_time.numpy().reshape(st.T, N)
+        cause = self.trial_unstable.numpy()
         out = []
         for k in range(len(self.trials)) if indices is None else indices:
             spec = self.trials[k]
@@ -576,9 +581,13 @@ class Simulation:
             keep = np.flatnonzero(exited[k] == 0).astype(np.int32)
             message = ""
             if code == UNSTABLE:
+                what = (
+                    f"a particle's step velocity reversed at each of {CHATTER_STEPS} steps without decaying (chatter)"
+                    if cause[k] == CHATTER
+                    else "a velocity became non-finite, or a particle moved more than half its radius in one step"
+                )
                 message = (
-                    f"the integration blew up (a velocity became non-finite, or a particle moved more than half its "
-                    f"radius in one step) {t_settle[k] + t_end[k]:.4g} time units into the trial, with integrator "
+                    f"the integration blew up ({what}) {t_settle[k] + t_end[k]:.4g} time units into the trial, with integrator "
                     f"{self.tableau.name}"
                     + (f", solver {self.config.numerics.solver}" if self.tableau.name != "implicit" else "")
                     + f", dt = {self.config.numerics.dt:g}: "

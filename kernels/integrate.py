@@ -26,6 +26,22 @@ TIMEOUT = 4
 UNSTABLE = 5
 STATUS_NAMES = {CLOGGED: "clogged", DRAINED: "drained", TIMEOUT: "timeout", UNSTABLE: "unstable"}
 
+BLOW_UP = 1
+"""trial_unstable code: a non-finite value, or a step longer than min(R/2, skin/2)."""
+CHATTER = 2
+"""trial_unstable code: a particle's step velocity reversed at every one of
+CHATTER_STEPS consecutive steps without decaying (bounded step-to-step
+oscillation past an explicit method's stability limit)."""
+CHATTER_STEPS = 32
+"""Consecutive reversals of a particle's step velocity that make a chatter
+check: a mode alternating in sign decays as |R(lambda dt)|^steps; one that has
+not halved in 32 steps has |R| > 0.978 (Euler within 1.1 % of its limit).  RK4's
+and Heun's R(z) are positive on their real stability intervals (a physical mode
+never alternates) and Euler's alternates only for 1 < lambda dt < 2, decaying."""
+CHATTER_FLOOR = 1e-3
+"""Reversals count only at step speeds above this many g: below it rounding noise
+alternates harmlessly (a stable Euler step with 1 < lambda dt < 2 keeps it so)."""
+
 CLOG_SPEED = 0
 """Clog test on |v| (paper)."""
 CLOG_VY = 1
@@ -84,7 +100,9 @@ def integrate_kernels(scalar):
         clog_component: int,
         x: wp.array(dtype=vec2),  # out: committed positions
         v_last: wp.array(dtype=vec2),  # out: last stage velocity (lagged warm start)
-        v_step: wp.array(dtype=vec2),  # out: the step's mean velocity
+        v_step: wp.array(dtype=vec2),  # in/out: the step's mean velocity (in: the previous step's)
+        reversals: wp.array(dtype=wp.int32),  # in/out: consecutive reversals of v_step, (P,)
+        reversal_speed: wp.array(dtype=scalar),  # in/out: |v_step| at the first of them, (P,) [<R>/time]
         alive: wp.array(dtype=wp.int32),  # in/out
         exited: wp.array(dtype=wp.int32),  # in/out
         exit_time: wp.array(dtype=wp.float64),  # in/out
@@ -101,10 +119,25 @@ def integrate_kernels(scalar):
             return
         p = x_new[i]
         ve = ksum[i]
+        ve_old = v_step[i]
         x[i] = p
         v_last[i] = v_stage[i]
         v_step[i] = ve
         speed = wp.length(ve)
+        g = trial_g[t]
+        # chatter: the step velocity turned by more than 120 degrees at every one of
+        # CHATTER_STEPS steps and kept at least half its speed (CHATTER_STEPS doc)
+        if speed > scalar(CHATTER_FLOOR) * g and wp.dot(ve, ve_old) < scalar(-0.5) * speed * wp.length(ve_old):
+            n_rev = reversals[i] + 1
+            if n_rev == 1:
+                reversal_speed[i] = speed
+            if n_rev >= CHATTER_STEPS:
+                if speed >= scalar(0.5) * reversal_speed[i]:
+                    wp.atomic_max(trial_unstable, t, CHATTER)
+                n_rev = 0
+            reversals[i] = n_rev
+        else:
+            reversals[i] = 0
         # The rest tests read the larger of the step's mean velocity and its last
         # stage's: past an explicit method's stability limit the step map can have
         # a spurious fixed point, sum_s b_s k_s = 0 with the stages themselves far
@@ -116,10 +149,9 @@ def integrate_kernels(scalar):
         # no neighbour list can follow.  NaN fails every comparison: this also
         # catches non-finite values.
         if not (speed * dt < wp.min(scalar(0.5) * radius[i], skin_half)):
-            wp.atomic_max(trial_unstable, t, 1)
+            wp.atomic_max(trial_unstable, t, BLOW_UP)
         if not (wp.abs(p[0]) + wp.abs(p[1]) < scalar(1.0e7)):
-            wp.atomic_max(trial_unstable, t, 1)
-        g = trial_g[t]
+            wp.atomic_max(trial_unstable, t, BLOW_UP)
         if exited[i] == 0:
             if trial_status[t] == FLOWING and p[1] < scalar(0.0):
                 exited[i] = 1

@@ -102,11 +102,23 @@ def test_a_lone_small_disk_on_a_wall_is_the_stiffest_state():
         assert below["stable"] and not above["stable"], (integ, below, above)
 
 
-@pytest.mark.xfail(strict=True, reason="the engine does not stop bounded chatter just past the limit (docs/numerics.md)")
-def test_just_past_the_limit_the_engine_stops(pile):
-    r = probe(pile, "euler", 1.05 * RK_STABILITY_BOUNDARY["euler"] / pile[2])
+@pytest.mark.parametrize("solver", ["exact", "lagged"])
+def test_just_past_the_limit_euler_chatter_is_stopped_and_named(pile, solver):
+    """5 % past Euler's limit the fastest mode grows from rounding noise and then
+    saturates into a bounded two-cycle (contacts open and close): no blow-up, no
+    rest, a timeout if nothing named it.  The chatter test stops it."""
+    dt = 1.05 * RK_STABILITY_BOUNDARY["euler"] / pile[2]
+    r = probe(pile, "euler", dt, solver)  # the lagged limit is lower still (0.97 of it on this pile)
     assert not r["stable"]
-    assert r["flagged"]
+    assert r["flagged"], r
+    assert "chatter" in r["message"]
+
+
+@pytest.mark.parametrize("integrator", EXPLICIT)
+def test_just_inside_the_limit_nothing_is_flagged(pile, integrator):
+    """Euler at 0.97 of its limit alternates (R = 1 - lambda dt < 0) but decays: no chatter."""
+    r = probe(pile, integrator, 0.97 * RK_STABILITY_BOUNDARY[integrator] / pile[2])
+    assert r["stable"] and not r["flagged"], r
 
 
 @pytest.mark.parametrize("integrator, dt", [("rk4", 2.2), ("heun", 1.5)])
