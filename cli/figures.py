@@ -12,14 +12,16 @@ import typer
 
 from hopper.analysis.figures import make_figures
 from hopper.analysis.tables import AnalysisError, analyse
-from hopper.archive import ArchiveError, load_trials
+from hopper.archive import ArchiveError, group_by_configuration, load_trials
 from hopper.cli.common import console, err_console, fail
 
 FORMATS = ("png", "pdf", "svg")
 
 
 def figures(
-    files: list[Path] = typer.Argument(..., help="Campaign archives (.h5); several make one campaign."),
+    files: list[Path] = typer.Argument(
+        ..., help="Campaign archives (.h5); those of one base configuration make one campaign, others are drawn apart (OUT/<label>/)."
+    ),
     out: Path = typer.Option(..., "--out", "-o", help="Folder for the figures."),
     paper: bool = typer.Option(False, "--paper", help="Overlay the numbers the paper quotes (cited reference data)."),
     particles: Optional[int] = typer.Option(None, "--particles", help="Draw only trials with this N0."),
@@ -32,18 +34,32 @@ def figures(
     if bad or not chosen:
         raise fail(f"unknown format(s) {', '.join(bad) or '(none)'}; choose from {', '.join(FORMATS)}")
     try:
-        analysis = analyse(load_trials(files), n_boot=0, level=level, n_particles=particles)
-        written, skipped = make_figures(analysis, out, paper=paper, formats=chosen)
-    except (ArchiveError, AnalysisError) as exc:
+        groups = group_by_configuration(files)
+    except ArchiveError as exc:
         raise fail(str(exc)) from None
-    except OSError as exc:
-        raise fail(f"cannot write to {out}: {exc.strerror or exc}") from None
-    for reason in skipped:
-        err_console.print(f"[yellow]skipped[/] {reason}", highlight=False)
-    if not written:
+    drawn = 0
+    for label, members in groups:
+        # archives of different base configurations are drawn apart, each in its own folder
+        folder = out / label if label else out
+        try:
+            analysis = analyse(load_trials(members), n_boot=0, level=level, n_particles=particles)
+            written, skipped = make_figures(analysis, folder, paper=paper, formats=chosen)
+        except (ArchiveError, AnalysisError) as exc:
+            if len(groups) == 1:
+                raise fail(str(exc)) from None
+            err_console.print(f"[yellow]skipped[/] {label}: {exc}", highlight=False)
+            continue
+        except OSError as exc:
+            raise fail(f"cannot write to {folder}: {exc.strerror or exc}") from None
+        for reason in skipped:
+            err_console.print(f"[yellow]skipped[/] {reason}", highlight=False)
+        if written:
+            drawn += 1
+            names = sorted({p.stem for p in written})
+            source = f" from {', '.join(Path(m).name for m in members)}" if label else ""
+            console.print(f"wrote {len(names)} figures ({', '.join(chosen)}) to {folder}{source}: {', '.join(names)}", highlight=False)
+    if not drawn:
         raise fail("the data support none of the figures (see above)")
-    names = sorted({p.stem for p in written})
-    console.print(f"wrote {len(names)} figures ({', '.join(chosen)}) to {out}: {', '.join(names)}", highlight=False)
 
 
 def register(app: typer.Typer) -> None:

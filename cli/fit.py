@@ -7,6 +7,7 @@ describes every quantity.
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 from typing import Optional
@@ -16,7 +17,7 @@ from rich.table import Table
 
 from hopper.analysis.softness import simulation_delta_over_d, wall_delta_over_d
 from hopper.analysis.tables import HAZARD_WIDTH, Analysis, AnalysisError, analyse, to_json, write_outputs
-from hopper.archive import ArchiveError, load_trials
+from hopper.archive import ArchiveError, group_by_configuration, load_trials
 from hopper.cli.common import console, fail
 
 
@@ -119,7 +120,7 @@ def render(a: Analysis, show_hazard: bool, show_experiments: bool) -> None:
 
 
 def fit(
-    files: list[Path] = typer.Argument(..., help="Campaign archives (.h5); several make one campaign."),
+    files: list[Path] = typer.Argument(..., help="Campaign archives (.h5); those of one base configuration make one campaign."),
     out: Optional[Path] = typer.Option(None, "--out", "-o", help="Folder for CSV and LaTeX tables and analysis.json."),
     as_json: bool = typer.Option(False, "--json", help="Print the results as JSON on stdout instead of tables."),
     bootstrap: int = typer.Option(500, "--bootstrap", min=0, help="Bootstrap replicates for the KS p-value (0: skip)."),
@@ -129,22 +130,36 @@ def fit(
     hazard: bool = typer.Option(False, "--hazard", help="Also print the hazard tables."),
     experiments: bool = typer.Option(False, "--experiments", help="Also print the experimental softness table."),
 ) -> None:
-    """Fit the clogging statistics: P_clog, sigmoids, δ/d, Gompertz, hazard, arch size."""
+    """Fit the clogging statistics: P_clog, sigmoids, δ/d, Gompertz, hazard, arch size.
+
+    Archives of different base configurations are analysed apart: one set of
+    tables per configuration (files in OUT/<label>/; --json: an object keyed by label)."""
     try:
-        analysis = analyse(load_trials(files), n_boot=bootstrap, seed=seed, level=level, n_particles=particles)
+        groups = group_by_configuration(files)
+        analyses = [
+            (label, analyse(load_trials(members), n_boot=bootstrap, seed=seed, level=level, n_particles=particles))
+            for label, members in groups
+        ]
     except (ArchiveError, AnalysisError) as exc:
         raise fail(str(exc)) from None
     if as_json:
-        typer.echo(to_json(analysis))
-    else:
-        render(analysis, hazard, experiments)
-    if out is not None:
-        try:
-            written = write_outputs(analysis, out)
-        except OSError as exc:
-            raise fail(f"cannot write to {out}: {exc.strerror or exc}") from None
+        if len(analyses) == 1:
+            typer.echo(to_json(analyses[0][1]))
+        else:
+            typer.echo("{" + ", ".join(f"{json.dumps(label)}: {to_json(a)}" for label, a in analyses) + "}")
+    for (label, analysis), (_, members) in zip(analyses, groups):
         if not as_json:
-            console.print(f"wrote {len(written)} files to {out}", highlight=False)
+            if label:
+                console.rule(f"{label}: {', '.join(Path(m).name for m in members)}")
+            render(analysis, hazard, experiments)
+        if out is not None:
+            folder = out / label if label else out
+            try:
+                written = write_outputs(analysis, folder)
+            except OSError as exc:
+                raise fail(f"cannot write to {folder}: {exc.strerror or exc}") from None
+            if not as_json:
+                console.print(f"wrote {len(written)} files to {folder}", highlight=False)
 
 
 def register(app: typer.Typer) -> None:

@@ -25,6 +25,7 @@ import getpass
 import json
 import math
 import os
+import re
 import shutil
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field, fields
@@ -376,6 +377,33 @@ def load_trials(paths: Sequence[str | os.PathLike]) -> dict[str, np.ndarray]:
                 raise ArchiveError(f"trial {_describe_key(key)} is in both {seen[key]} and {c.path}")
             seen[key] = c.path
     return table
+
+
+def group_by_configuration(paths: Sequence[str | os.PathLike]) -> list[tuple[str, list[str]]]:
+    """Split archives into groups of one base configuration (those that
+    :func:`load_trials` can analyse together), in the order first seen.  Each
+    group gets a label naming its values of the fields that differ between the
+    groups, e.g. 'n_particles-100_half_width-10' ('' for a single group)."""
+    campaigns = [open_archive(p) for p in paths]
+    groups: list[tuple[SimConfig, list[str]]] = []
+    for c in campaigns:
+        for config, members in groups:
+            if not _config_difference(config, c.config):
+                members.append(c.path)
+                break
+        else:
+            groups.append((c.config, [c.path]))
+    if len(groups) == 1:
+        return [("", groups[0][1])]
+    flat = [_flatten(cfg.to_dict(), keep_none=True) for cfg, _ in groups]
+    differing = [k for k in sorted(set().union(*flat)) if k not in ("scene.w_over_d", "physics.g")
+                 and len({repr(f.get(k)) for f in flat}) > 1]  # fmt: skip
+    labels = []
+    for f in flat:
+        parts = [f"{k.split('.')[-1]}-{f.get(k)!s}" for k in differing[:3]]
+        labels.append(re.sub(r"[^A-Za-z0-9._-]+", "-", "_".join(parts)))
+    labels = [lab if labels.count(lab) == 1 else f"{lab}_{k}" for k, lab in enumerate(labels)]
+    return [(label, members) for label, (_, members) in zip(labels, groups)]
 
 
 def _read(f: h5py.File, path: str) -> Campaign:

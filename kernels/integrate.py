@@ -82,6 +82,17 @@ TABLEAUX = {
 def integrate_kernels(scalar):
     vec2 = force_functions(scalar).vec2
 
+    @wp.func
+    def max_into(target: wp.array(dtype=scalar), k: int, value: scalar):
+        """target[k] = max(target[k], value).  The plain read first skips the
+        atomic where it cannot win: a float atomic max is a compare-and-swap loop,
+        and ~800 particles of a trial (every particle, for the chunk maximum)
+        contend for one address (on an H100 at 1024 x 800 the end-of-step kernel
+        took 0.27 ms, 37 % of the step, commit 8c69eb4).  Order independent:
+        stored values only grow within a step."""
+        if value > target[k]:
+            wp.atomic_max(target, k, value)
+
     @wp.kernel
     def finalize_step(
         x_new: wp.array(dtype=vec2),  # the step's result positions, (P,)
@@ -160,14 +171,14 @@ def integrate_kernels(scalar):
                 wp.atomic_add(trial_in_hopper, t, 1)
                 if p[1] > scalar(0.0):
                     vy = rest_vy / g
-                    wp.atomic_max(trial_vymax, t, vy)
+                    max_into(trial_vymax, t, vy)
                     if clog_component == CLOG_VY:
-                        wp.atomic_max(trial_vmax, t, vy)
+                        max_into(trial_vmax, t, vy)
                     else:
-                        wp.atomic_max(trial_vmax, t, rest_speed / g)
+                        max_into(trial_vmax, t, rest_speed / g)
         if p[1] < removal_y:
             alive[i] = 0
-        wp.atomic_max(chunk_vmax, 0, speed)
+        max_into(chunk_vmax, 0, speed)
         d = p - x_ref[i]
         if wp.dot(d, d) > skin_half * skin_half:
             stale[0] = 1

@@ -5,7 +5,7 @@ from pathlib import Path
 
 from typer.testing import CliRunner
 
-from hopper.archive import open_archive
+from hopper.archive import group_by_configuration, open_archive
 from hopper.cli.app import app
 
 ARCHIVE = Path(__file__).resolve().parent.parent / "archive"
@@ -21,11 +21,21 @@ def test_every_committed_archive_is_indexed_and_opens():
 
 
 def test_figures_and_tables_regenerate_from_the_committed_archive(tmp_path):
+    """One command over every committed archive; archives of different base
+    configurations (100 particles at X = 10, 200 at X = 30) are drawn apart."""
     files = [str(p) for p in sorted(ARCHIVE.glob("*.h5"))]
+    groups = group_by_configuration(files)
+    members = {label: sorted(Path(m).name for m in ms) for label, ms in groups}
+    assert members == {
+        "half_width-10.0_n_particles-100": ["cpu_N100_g002_g005.h5", "cpu_N100_narrow_exit.h5"],
+        "half_width-30.0_n_particles-200": ["gpu_N200_g1e-2.h5"],
+    }
     r = CliRunner().invoke(app, ["figures", *files, "--out", str(tmp_path / "fig"), "--paper", "--formats", "png"])
     assert r.exit_code == 0, r.output
-    assert (tmp_path / "fig" / "fig3a.png").stat().st_size > 10_000
-    assert (tmp_path / "fig" / "fig9a.png").exists()
+    for label, _ in groups:
+        assert (tmp_path / "fig" / label / "fig3a.png").stat().st_size > 10_000
+        assert (tmp_path / "fig" / label / "fig9a.png").exists()
     r = CliRunner().invoke(app, ["fit", *files, "--out", str(tmp_path / "tab"), "--bootstrap", "50"])
     assert r.exit_code == 0, r.output
-    assert any((tmp_path / "tab").glob("*.csv"))
+    for label, _ in groups:
+        assert any((tmp_path / "tab" / label).glob("*.csv"))

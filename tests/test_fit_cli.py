@@ -141,11 +141,23 @@ def test_fit_of_bad_archives_gives_one_line_errors(tmp_path):
     foreign.write_bytes(b"not hdf5")
     one_line_error(invoke("fit", foreign), "not an HDF5 file")
     one_line_error(invoke("fit", tmp_path / "missing.h5"), "no such archive")
-    # mixed N: two archives with different N0 form no campaign
+    a = write_archive(tmp_path / "a.h5", campaign(np.random.default_rng(2), trials=3, ws=(1.5,), gs=(1e-2,)))
+    one_line_error(invoke("fit", a, "--particles", 7), "no trials with N0 = 7")
+
+
+def test_archives_of_different_configurations_are_analysed_apart(tmp_path):
+    """Two archives with different N0 form no one campaign: one analysis each,
+    labelled by what differs, in its own folder."""
     a = write_archive(tmp_path / "a.h5", campaign(np.random.default_rng(2), trials=3, ws=(1.5,), gs=(1e-2,)))
     b = write_archive(tmp_path / "b.h5", campaign(np.random.default_rng(3), trials=3, ws=(1.5,), gs=(1e-2,), n0=60), 60)
-    one_line_error(invoke("fit", a, b), "different configurations")
-    one_line_error(invoke("fit", a, "--particles", 7), "no trials with N0 = 7")
+    result = invoke("fit", a, b, "--bootstrap", 0, "--out", tmp_path / "tab")
+    assert result.exit_code == 0, result.output
+    labels = sorted(p.name for p in (tmp_path / "tab").iterdir())
+    assert labels == [f"n_particles-{N0}", "n_particles-60"], labels
+    for label in labels:
+        conditions = (tmp_path / "tab" / label / "conditions.csv").read_text().splitlines()
+        assert len(conditions) == 2 and conditions[1].split(",")[2] == label.split("-")[1]
+        assert label in result.output
 
 
 def test_fit_without_clogs_and_with_one_condition_explains(tmp_path):
