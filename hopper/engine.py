@@ -138,8 +138,14 @@ class BatchState:
         "trial_steps", "trial_evals", "trial_cg_iters", "trial_cg_fail", "trial_remaining",
     )  # fmt: skip
 
-    def snapshot(self) -> dict:
-        return {name: wp.clone(getattr(self, name)) for name in self.EVOLVING}
+    def snapshot(self, into: dict | None = None) -> dict:
+        """Copies of the evolving arrays; into: the buffers of an earlier snapshot
+        to overwrite (no allocation per chunk)."""
+        if into is None:
+            return {name: wp.clone(getattr(self, name)) for name in self.EVOLVING}
+        for name, buf in into.items():
+            wp.copy(buf, getattr(self, name))
+        return into
 
     def restore(self, snap: dict) -> None:
         for name, arr in snap.items():
@@ -204,6 +210,8 @@ class Simulation:
         self._frames: list[list[np.ndarray]] = [[] for _ in self.trials]
         self._frame_steps: list[list[int]] = [[] for _ in self.trials]
         self._reported = np.zeros(len(self.trials), dtype=bool)  # handed to on_finished
+        self._chunk = 1  # steps per chunk (between list rebuilds and host checks); grows to MAX_CHUNK_STEPS
+        self._snapshot: dict | None = None  # roll-back buffers, allocated once
 
     # -- set-up -------------------------------------------------------------------
     def _setup_model(self) -> None:
@@ -500,7 +508,7 @@ class Simulation:
         """
         st = self.state
         dt = self.config.numerics.dt
-        chunk = 1
+        chunk = self._chunk  # carried over from an earlier run() of this batch
         done_steps = 0
         t0 = time.perf_counter()
         with wp.ScopedDevice(self.device):
@@ -516,7 +524,7 @@ class Simulation:
                 if not running.any() or (max_steps is not None and done_steps >= max_steps):
                     break
                 self.rebuild_lists()
-                snap = self.state.snapshot() if chunk > 1 else None
+                snap = self._snapshot = self.state.snapshot(self._snapshot) if chunk > 1 else None
                 self.stale.zero_()
                 self.chunk_vmax.zero_()
                 n = chunk if max_steps is None else min(chunk, max_steps - done_steps)
@@ -543,6 +551,7 @@ class Simulation:
                 if progress is not None:
                     progress(st.trial_status.numpy(), st.trial_remaining.numpy())
             wp.synchronize_device(self.device)
+        self._chunk = chunk
         self.wall_time += time.perf_counter() - t0
         return self.results()
 

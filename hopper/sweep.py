@@ -35,7 +35,8 @@ Execution (:func:`run_sweep`).  Tasks are batches of (w/d, g, seed) trials of
 one archive, taken round-robin over its conditions (a partial sweep has even
 counts per point); on the CPU one trial per task, on CUDA up to a launch's worth
 of every condition together (a batch may mix conditions: one launch of 2,000
-trials keeps the GPU busier than ten of 200).  ``inline`` runs them in this
+trials keeps the GPU busier than ten of 200), largest g first, so that a launch
+does not hold fast trials of large g beside slow ones of small g.  ``inline`` runs them in this
 process, ``processes`` in one spawned worker process per core (Warp's CPU
 kernels are single-threaded), ``dask`` on a Dask cluster: the one at
 ``scheduler`` or a LocalCluster of ``workers`` single-threaded processes.  A CPU
@@ -1098,6 +1099,10 @@ def run_sweep(
             conditions = list(missing)
             pairs = [(*conditions[c], q[j]) for j in range(max(map(len, queues), default=0)) for c, q in enumerate(queues) if j < len(q)]
             size = batch or default_batch(device, len(pairs), plan.config.scene.n_particles)
+            if size > 1:
+                # a launch lasts as long as its slowest trial, and trial time grows as
+                # 1/g: launches of one g each (largest g first), round-robin inside
+                pairs.sort(key=lambda p: -p[1])
             tasks_by_plan.append([
                 Task(i, plan.config.to_json(), tuple(pairs[j : j + size]), device, str(folder), prov_extra)
                 for j in range(0, len(pairs), size)

@@ -479,3 +479,19 @@ def test_one_launch_of_mixed_conditions_archives_as_trials_end(tmp_path, monkeyp
     assert summary.campaigns[0].complete
     assert len(appended) >= 2 and sum(appended) == 9  # one shard, grown while the launch ran
     assert by_key(out) == by_key(reference)
+
+
+def test_cuda_tasks_group_trials_by_g_largest_first(tmp_path, monkeypatch):
+    """A launch lasts as long as its slowest trial: multi-trial tasks hold one g
+    each where they can, largest g first, conditions round-robin inside."""
+    import hopper.sweep as sweep_module
+
+    seen = []
+    monkeypatch.setattr(sweep_module, "run_task", lambda task: seen.append(task.trials) or sweep_module.TaskReport(task.campaign, None))
+    monkeypatch.setattr(sweep_module, "_execute", lambda tasks, *a, **k: (sweep_module.run_task(t) for t in tasks))
+    spec = tiny_spec(tmp_path / "g.h5", trials=2, w=(0.6, 2.0), g=(0.02, 0.1))
+    run_sweep(spec, batch=4)
+    assert [[(w, g) for w, g, _ in t] for t in seen] == [
+        [(0.6, 0.1), (2.0, 0.1), (0.6, 0.1), (2.0, 0.1)],
+        [(0.6, 0.02), (2.0, 0.02), (0.6, 0.02), (2.0, 0.02)],
+    ]
