@@ -10,7 +10,7 @@ from typing import Optional
 
 import typer
 
-from hopper.analysis.figures import make_figures
+from hopper.analysis.figures import configurations_figure, make_figures
 from hopper.analysis.tables import AnalysisError, analyse
 from hopper.archive import ArchiveError, group_by_configuration, load_trials
 from hopper.cli.common import console, err_console, fail
@@ -38,12 +38,14 @@ def figures(
     except ArchiveError as exc:
         raise fail(str(exc)) from None
     drawn = 0
+    analyses = []
     for label, members in groups:
         # archives of different base configurations are drawn apart, each in its own folder
         folder = out / label if label else out
         try:
             analysis = analyse(load_trials(members), n_boot=0, level=level, n_particles=particles)
             written, skipped = make_figures(analysis, folder, paper=paper, formats=chosen)
+            analyses.append((label, analysis))
         except (ArchiveError, AnalysisError) as exc:
             if len(groups) == 1:
                 raise fail(str(exc)) from None
@@ -60,6 +62,13 @@ def figures(
             console.print(f"wrote {len(names)} figures ({', '.join(chosen)}) to {folder}{source}: {', '.join(names)}", highlight=False)
     if not drawn:
         raise fail("the data support none of the figures (see above)")
+    if len(analyses) > 1:
+        try:
+            both = configurations_figure(analyses, out, formats=chosen)
+        except OSError as exc:
+            raise fail(f"cannot write to {out}: {exc.strerror or exc}") from None
+        if both:
+            console.print(f"wrote p_clog_by_configuration ({', '.join(chosen)}) to {out}: the configurations side by side", highlight=False)
 
 
 def register(app: typer.Typer) -> None:

@@ -32,6 +32,7 @@ def test_figures_and_tables_regenerate_from_the_committed_archive(tmp_path):
     }
     r = CliRunner().invoke(app, ["figures", *files, "--out", str(tmp_path / "fig"), "--paper", "--formats", "png"])
     assert r.exit_code == 0, r.output
+    assert (tmp_path / "fig" / "p_clog_by_configuration.png").stat().st_size > 10_000  # side by side
     for label, _ in groups:
         assert (tmp_path / "fig" / label / "fig3a.png").stat().st_size > 10_000
         assert (tmp_path / "fig" / label / "fig9a.png").exists()

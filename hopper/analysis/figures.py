@@ -496,3 +496,43 @@ def make_figures(analysis: Analysis, out_dir: str | Path, paper: bool = False,
             written.append(path)
         plt.close(fig)
     return written, skipped
+
+
+def configurations_figure(analyses: list[tuple[str, Analysis]], out_dir: str | Path,
+                          formats: tuple[str, ...] = ("png", "pdf")) -> list[Path]:
+    """P_clog vs w/d with sigmoid fits, one colour per configuration (e.g. the
+    N-dependence: the same hopper with 100, 200 and 800 particles), one marker per
+    g; written as p_clog_by_configuration.*.  Returns the paths ([] if fewer than
+    two configurations have a curve)."""
+    curves = [(label, a, g, cs) for label, a in analyses for g, cs in _by(a.conditions, "g").items() if len(cs) >= 2]
+    if len({label for label, *_ in curves}) < 2:
+        return []
+    colours = plt.get_cmap("tab10")
+    markers = "os^Dv<>p"
+    gs = sorted({g for *_, g, _ in curves}, reverse=True)
+    labels = list(dict.fromkeys(label for label, *_ in curves))
+    fig, ax = _figure()
+    for label, a, g, cs in curves:
+        colour, marker = colours(labels.index(label) % 10), markers[gs.index(g) % len(markers)]
+        x = np.array([c.w_over_d for c in cs])
+        p = np.array([c.p_clog for c in cs])
+        ax.errorbar(x, p, yerr=_asymmetric(p, [c.p_low for c in cs], [c.p_high for c in cs]), ls="none", capsize=2,
+                    ms=5, marker=marker, color=colour, label=f"{label}, g = {_g_text(g)}")
+        fit = next((r.fit for r in a.sigmoid_w if r.fixed == g and r.fit is not None), None)
+        if fit is not None:
+            xx = np.linspace(x.min(), x.max(), 200)
+            ax.plot(xx, fit.predict(xx), color=colour, lw=1.2)
+    ax.set(xlabel=W_LABEL, ylabel=r"clogging probability $P_\mathrm{clog}$", ylim=(-0.03, 1.03))
+    _legend(ax, "configuration")
+    ax.set_title("P_clog by configuration: lines are sigmoid fits", fontsize=9)
+    fig = _tidy(fig)
+    fig.tight_layout()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for ext in formats:
+        path = out / f"p_clog_by_configuration.{ext}"
+        fig.savefig(path)
+        paths.append(path)
+    plt.close(fig)
+    return paths
