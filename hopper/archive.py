@@ -26,7 +26,6 @@ import json
 import math
 import os
 import re
-import shutil
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field, fields
 from typing import Any
@@ -566,7 +565,7 @@ def append_trials(
         tmp = path + ".tmp"
         try:
             if exists:
-                shutil.copyfile(path, tmp)
+                _compact_copy(path, tmp)
             with h5py.File(tmp, "r+" if exists else "w", libver=_LIBVER) as f:
                 extra: dict[str, Any] = {}
                 if not exists:
@@ -589,6 +588,18 @@ def append_trials(
         if dir_fd is not None:
             with contextlib.suppress(OSError):  # makes the rename durable; not every filesystem can
                 os.fsync(dir_fd)
+
+
+def _compact_copy(src: str, dst: str) -> None:
+    """Copy an archive object by object (HDF5's H5Ocopy: chunks as stored, no free
+    space).  A byte copy would carry the space that earlier appends freed when they
+    grew the datasets, and a sweep that merges trial by trial grew 16x larger than
+    its data (8.7 MB for 210 trials of 100 particles, 0.55 MB compact)."""
+    with h5py.File(src, "r") as f, h5py.File(dst, "w", libver=_LIBVER) as g:
+        for key, value in f.attrs.items():
+            g.attrs[key] = value
+        for name in f:
+            f.copy(f[name], g, name=name)
 
 
 def _check_results(config: SimConfig, results: list[TrialResult]) -> list[np.ndarray | None]:

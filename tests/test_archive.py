@@ -169,6 +169,22 @@ def test_append_to_existing_file_and_other_condition(path):
     assert first["mean_n_out_clogged"] == pytest.approx(np.mean([results[0].n_out, results[3].n_out]))
 
 
+def test_appending_trial_by_trial_keeps_the_file_compact(tmp_path):
+    """A sweep merges trial by trial; each append rewrites the file object by object,
+    so the space freed when datasets grow does not pile up (it did: 16x)."""
+    rng = np.random.default_rng(7)
+    results = [make_result(rng, seed) for seed in range(40)]
+    one_by_one, at_once = tmp_path / "a.h5", tmp_path / "b.h5"
+    for r in results:
+        append_trials(one_by_one, CONFIG, [r], PROVENANCE)
+    append_trials(at_once, CONFIG, results, PROVENANCE)
+    assert one_by_one.stat().st_size < 2.5 * at_once.stat().st_size, (one_by_one.stat().st_size, at_once.stat().st_size)
+    a, b = open_archive(one_by_one), open_archive(at_once)
+    assert a.n_trials == b.n_trials == 40 and len(a.appends) == 40
+    for k in range(40):
+        assert_same_result(a.result(k), b.result(k))
+
+
 def test_refuses_duplicate_trial(path):
     results = two_conditions()
     append_trials(path, CONFIG, results[:2], PROVENANCE)
