@@ -5,7 +5,8 @@
 #                                           wheel (.whl) and the carried kernel cache (.wcache)
 #   bash scripts/gpu_session.sh tests       tests/test_cuda.py
 #   bash scripts/gpu_session.sh suite       scripts/gpu_suite.py (correctness + bench speed)
-#   bash scripts/gpu_session.sh campaigns   start the campaigns in the background (setsid)
+#   bash scripts/gpu_session.sh campaigns   start the first session's campaigns in the background (setsid)
+#   bash scripts/gpu_session.sh campaigns2  the second session's: finish archive/in_progress, N = 200 at g = 3e-3
 #   bash scripts/gpu_session.sh wait S      wait up to S seconds (less if all campaigns end), then snapshot
 #   bash scripts/gpu_session.sh snapshot    everything so far -> $OUT/session.tgz.NN (<= 15 MB parts)
 #
@@ -41,7 +42,23 @@ tests)
   (cd /tmp && python3 -m pytest -q -p no:cacheprovider "$ROOT/tests/test_cuda.py" 2>&1) | tee "$CAMP/test_cuda.log"
   ;;
 suite)
-  timeout "${2:-330}" python3 scripts/gpu_suite.py "$CAMP/suite" --quick 2>&1 | tee "$CAMP/suite.log"
+  # suite [SECONDS [--only=section,...]]
+  timeout "${2:-330}" python3 scripts/gpu_suite.py "$CAMP/suite" --quick ${3:-} 2>&1 | tee "$CAMP/suite.log"
+  ;;
+campaigns2)
+  # the second session's plan (docs/gpu.md): finish the 800-particle g = 1e-2 grid
+  # from the committed shard, and 200 particles at g = 3e-3
+  cd "$CAMP"
+  cp -r "$ROOT/archive/in_progress/paper_g1e-2.h5" "$ROOT/archive/in_progress/paper_g1e-2.h5.shards" "$CAMP/"
+  common=(--device cuda --solver lagged --resume)
+  setsid nohup bash -c "
+    $HOP sweep ${common[*]} --w-over-d 1.25,1.4,1.6,1.8,2.0,2.2,2.4 --g 1e-2 --trials 100 --seed 2028 --out $CAMP/paper_g1e-2.h5
+  " > "$CAMP/queue2.log" 2>&1 < /dev/null &
+  setsid nohup bash -c "
+    $HOP sweep ${common[*]} --w-over-d 1.6,1.8,2.0,2.2,2.4,2.6,2.8 --g 3e-3 --trials 100 --particles 200 --seed 2032 --out $CAMP/N200_g3e-3.h5
+  " > "$CAMP/queue1.log" 2>&1 < /dev/null &
+  sleep 2
+  echo "started: $(pgrep -fc 'hopper sweep') sweeps"
   ;;
 campaigns)
   cd "$CAMP"

@@ -18,6 +18,8 @@ import numpy as np
 
 out = Path(sys.argv[1])
 quick = "--quick" in sys.argv
+# --only a,b: run only these sections (e.g. --only bench_speed,bandwidth_probe)
+only = next((a.split("=", 1)[1].split(",") for a in sys.argv if a.startswith("--only=")), None)
 out.mkdir(parents=True, exist_ok=True)
 report: dict = {"sections": {}}
 
@@ -28,6 +30,8 @@ def save():
 
 def section(name):
     def wrap(fn):
+        if only is not None and name not in only:
+            return fn
         t0 = time.perf_counter()
         try:
             report["sections"][name] = {"result": fn(), "ok": True}
