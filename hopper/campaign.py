@@ -114,6 +114,28 @@ FLUSH_SECONDS = 20.0
 """An in-process batch archives the trials that ended at most this often."""
 
 
+class ThrottledFlush:
+    """The `on_finished` of :meth:`Simulation.run`: collects the trials that ended
+    and hands them to `flush` at most every `seconds` (an archive append rewrites
+    the file), and the rest on :meth:`close`.  So a long launch killed midway keeps
+    what finished, at a bounded cost."""
+
+    def __init__(self, flush: Callable[[list[TrialResult]], None], seconds: float = FLUSH_SECONDS):
+        self._flush, self._seconds = flush, seconds
+        self._ended: list[TrialResult] = []
+        self._last = time.perf_counter()
+
+    def __call__(self, results: list[TrialResult]) -> None:
+        self._ended.extend(results)
+        if time.perf_counter() - self._last >= self._seconds:
+            self.close()
+
+    def close(self) -> None:
+        ended, self._ended = self._ended, []
+        self._flush(ended)
+        self._last = time.perf_counter()
+
+
 def default_batch_size(device: str, n_trials: int, workers: int) -> int:
     """CPU: one trial per task, so that workers stay busy and each finished trial
     is archived at once.  CUDA: every trial in one launch (up to 4096)."""
@@ -160,20 +182,9 @@ def run_campaign(
 
     if workers <= 1 or device.startswith("cuda") or len(batches) == 1:
         for batch in batches:
-            # archive trials as they end (at most every FLUSH_SECONDS), so that a
-            # long launch killed midway keeps what finished
-            ended: list[TrialResult] = []
-            last = [time.perf_counter()]
-
-            def on_finished(results: list[TrialResult]) -> None:
-                ended.extend(results)
-                if time.perf_counter() - last[0] >= FLUSH_SECONDS:
-                    finish(ended[:])
-                    ended.clear()
-                    last[0] = time.perf_counter()
-
-            Simulation(config, batch, device, save_every=save_every).run(on_finished=on_finished)
-            finish(ended)
+            ended = ThrottledFlush(finish)  # archive trials as they end
+            Simulation(config, batch, device, save_every=save_every).run(on_finished=ended)
+            ended.close()
     else:
         ctx = multiprocessing.get_context("spawn")
         with futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:

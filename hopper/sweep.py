@@ -621,6 +621,7 @@ def run_task(task: Task) -> TaskReport:
     import platform
 
     from hopper.archive import append_trials
+    from hopper.campaign import ThrottledFlush
     from hopper.engine import Simulation, TrialSpec
     from hopper.outcomes import UNSTABLE
 
@@ -637,32 +638,23 @@ def run_task(task: Task) -> TaskReport:
     shard = os.path.join(task.shard_dir, re.sub(r"[^A-Za-z0-9._+-]", "-", name))
     report = TaskReport(task.campaign, None, host=platform.node(), device=prov.get("device", device))
     specs = [TrialSpec(w, g, s) for w, g, s in task.trials]
-    unwritten: list = []
-    last_flush = time.perf_counter()
 
-    def flush() -> None:
-        nonlocal last_flush
+    def write(results: list) -> None:
         t1 = time.perf_counter()
-        good = [r for r in unwritten if r.outcome != UNSTABLE]
+        good = [r for r in results if r.outcome != UNSTABLE]
         if good:
             append_trials(shard, config, good, prov)
             report.shard = shard
-        for r in unwritten:
+        for r in results:
             summary = TrialSummary(r.w_over_d, r.g, r.seed, r.outcome, r.n_out, r.wall_time, r.steps * r.n_particles, r.message)
             (report.failures if r.outcome == UNSTABLE else report.trials).append(summary)
-        unwritten.clear()
-        last_flush = time.perf_counter()
-        report.write_seconds += last_flush - t1
-
-    def finished(results: list) -> None:
-        unwritten.extend(results)
-        if time.perf_counter() - last_flush >= SHARD_FLUSH_SECONDS:
-            flush()
+        report.write_seconds += time.perf_counter() - t1
 
     t_start = time.perf_counter()
     for batch in _launches(device, specs):
-        Simulation(config, batch, device).run(on_finished=finished)
-        flush()
+        ended = ThrottledFlush(write, SHARD_FLUSH_SECONDS)  # the shard grows as trials end
+        Simulation(config, batch, device).run(on_finished=ended)
+        ended.close()
     report.sim_seconds = time.perf_counter() - t_start - report.write_seconds
     return report
 
