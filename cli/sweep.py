@@ -142,6 +142,9 @@ def sweep(
         def on_start(outcomes):
             total = sum(o.planned - o.present_before for o in outcomes)
             state["task"] = bar.add_task(f"sweep {Path(spec.out).name}", total=total)
+            for o in outcomes:
+                if o.checkpointed:
+                    bar.console.print(f"{o.plan.path.name}: {o.checkpointed} trials continue from checkpoints", highlight=False)
 
         def on_report(report):
             bar.advance(state["task"], len(report.trials) + len(report.failures))

@@ -242,7 +242,7 @@ class Simulation:
         self.x_ref = wp.zeros(P, dtype=vec2)
         self.points = wp.zeros(P, dtype=wp.vec3)
         self.max_nbr = 24
-        self.nbr = wp.zeros((P, self.max_nbr), dtype=wp.int32)
+        self.nbr = wp.zeros((self.max_nbr, P), dtype=wp.int32)  # slot-major (kernels/neighbors.py)
         self.nbr_count = wp.zeros(P, dtype=wp.int32)
         self.overflow = wp.zeros(1, dtype=wp.int32)
         self.stale = wp.zeros(1, dtype=wp.int32)
@@ -289,7 +289,7 @@ class Simulation:
             if longest <= self.max_nbr:
                 return
             self.max_nbr = longest + 8
-            self.nbr = wp.zeros((st.P, self.max_nbr), dtype=wp.int32, device=self.device)
+            self.nbr = wp.zeros((self.max_nbr, st.P), dtype=wp.int32, device=self.device)
             self._step_graph = None  # the captured step holds the old list's pointer
 
     # -- one step -------------------------------------------------------------------
@@ -565,6 +565,51 @@ class Simulation:
             frame[alive[k] == 0] = np.nan
             self._frames[k].append(frame)
             self._frame_steps[k].append(int(steps[k]))
+
+    # -- checkpoints ------------------------------------------------------------------
+    def checkpoint(self) -> dict[str, np.ndarray]:
+        """The state of the trials still running, one row per trial: what
+        :meth:`resume_trials` needs to continue them.  Keys: 'w_over_d', 'g', 'seed'
+        (K,), 'radius' (K, N) [<R>] (to check the fill against), and every array of
+        BatchState.EVOLVING, per-particle ones as (K, N, ...), per-trial ones (K,).
+        Taken between chunks (the loop's state lives on the device only then)."""
+        st = self.state
+        rows = np.flatnonzero(st.trial_running.numpy())
+        out: dict[str, np.ndarray] = {
+            "w_over_d": np.array([self.trials[k].w_over_d for k in rows], dtype=np.float64),
+            "g": np.array([self.trials[k].g for k in rows], dtype=np.float64),
+            "seed": np.array([self.trials[k].seed for k in rows], dtype=np.int64),
+            "radius": self.initial_radii[rows],
+        }
+        for name in BatchState.EVOLVING:
+            values = getattr(st, name).numpy()
+            if not name.startswith("trial_"):
+                values = values.reshape(st.T, st.N, *values.shape[1:])
+            out[name] = values[rows]
+        return out
+
+    def resume_trials(self, saved: dict[str, np.ndarray], rows: Sequence[int], slots: Sequence[int]) -> None:
+        """Put rows `rows` of a :meth:`checkpoint` into trial slots `slots` of this
+        batch (before :meth:`run`).  A trial's future depends only on its own state
+        (sorted neighbour sums; lists rebuilt at every chunk start), so it goes on
+        bit for bit as if never stopped, on the device that saved it.  Raises
+        ConfigError if a row is not of the slot's trial (condition, seed, radii)."""
+        st = self.state
+        rows, slots = np.asarray(rows, dtype=np.intp), np.asarray(slots, dtype=np.intp)
+        for r, k in zip(rows, slots):
+            spec = self.trials[k]
+            same = (float(saved["w_over_d"][r]), float(saved["g"][r]), int(saved["seed"][r])) == (spec.w_over_d, spec.g, spec.seed)
+            if not same or not np.array_equal(saved["radius"][r], self.initial_radii[k]):
+                raise ConfigError(
+                    f"checkpoint row {r} is not trial (w/d {spec.w_over_d:g}, g {spec.g:g}, seed {spec.seed}) "
+                    "of this configuration (another seed, or a fill made by another version)"
+                )
+        for name in BatchState.EVOLVING:
+            target = getattr(st, name)
+            values = target.numpy()
+            view = values if name.startswith("trial_") else values.reshape(st.T, st.N, *values.shape[1:])
+            view[slots] = saved[name][rows]
+            target.assign(values)
 
     # -- results --------------------------------------------------------------------
     def results(self, indices: Sequence[int] | None = None) -> list[TrialResult]:

@@ -44,6 +44,16 @@ worker runs a task one trial at a time (each archived at once); a CUDA worker
 runs its whole batch in one launch and archives trials to its shard as they end
 (at most every ``SHARD_FLUSH_SECONDS``), so a killed launch loses only the
 trials still running.
+
+Checkpoints.  A batch task also writes the state of its running trials to
+``ARCHIVE.shards/*.ckpt`` every ``CHECKPOINT_SECONDS`` (after flushing the trials
+that ended, so a trial is never both archived and checkpointed as running; atomic
+like a shard).  ``resume`` continues each checkpointed trial from its latest
+checkpoint (same configuration and device kind only; otherwise it reruns the
+trial from its start), bit for bit what the uninterrupted launch would have done
+(tests/test_engine.py, tests/test_sweep.py).  An 800-particle clog at g = 1e-2
+runs ~1e6 steps: without checkpoints a GPU sitting shorter than the slowest trial
+would never finish a campaign.  Checkpoints are dropped once their trial is archived.
 """
 
 from __future__ import annotations
@@ -555,6 +565,8 @@ class Task:
     shard_dir: str
     provenance: dict[str, Any]
     """Sweep-level provenance (command line, seed derivation, ...)."""
+    checkpoints: tuple[str, ...] = ()
+    """Checkpoint files that hold some of these trials mid-run (they continue from there)."""
 
 
 @dataclass
@@ -584,6 +596,8 @@ class TaskReport:
     write_seconds: float = 0.0
     host: str = ""
     device: str = ""
+    resumed: int = 0
+    """Trials continued from a checkpoint."""
 
 
 _WORKER_PROVENANCE: dict[tuple[str, str], dict[str, Any]] = {}
@@ -653,8 +667,12 @@ def run_task(task: Task) -> TaskReport:
     t_start = time.perf_counter()
     for batch in _launches(device, specs):
         ended = ThrottledFlush(write, SHARD_FLUSH_SECONDS)  # the shard grows as trials end
-        Simulation(config, batch, device).run(on_finished=ended)
+        sim = Simulation(config, batch, device)
+        report.resumed += _resume_from_checkpoints(sim, task.checkpoints, task.config_json, device)
+        saver = _Checkpointer(shard[: -len(".h5")] + CHECKPOINT_SUFFIX, task.config_json, device, ended)
+        sim.run(on_finished=ended, progress=lambda status, remaining: saver.maybe(sim))
         ended.close()
+        saver.remove()
     report.sim_seconds = time.perf_counter() - t_start - report.write_seconds
     return report
 
@@ -755,6 +773,126 @@ def merge_shards(
         _fsync_dir(os.path.dirname(done[0]))
     stats.seconds = time.perf_counter() - t0
     return stats
+
+
+# -- checkpoints of running trials ---------------------------------------------
+
+CHECKPOINT_SECONDS = 60.0
+"""A worker saves the state of its running trials at most this often."""
+
+CHECKPOINT_SUFFIX = ".ckpt"
+"""Checkpoint files in the shard folder (not .h5: they are no shards)."""
+
+CHECKPOINT_VERSION = 1
+
+
+def _device_kind(device: str) -> str:
+    return "cuda" if device.startswith("cuda") else "cpu"
+
+
+def write_checkpoint(path: str | os.PathLike, config_json: str, device: str, saved: dict[str, np.ndarray]) -> None:
+    """Save a :meth:`Simulation.checkpoint` atomically (temporary file, rename)."""
+    import h5py
+
+    from hopper.campaign import git_commit
+
+    path = os.fspath(path)
+    tmp = path + ".tmp"
+    with h5py.File(tmp, "w") as f:
+        f.attrs.update(checkpoint_version=CHECKPOINT_VERSION, config_json=config_json, device_kind=_device_kind(device),
+                       device=device, git_commit=git_commit())  # fmt: skip
+        for name, values in saved.items():
+            f.create_dataset(name, data=values, compression="gzip", compression_opts=1, shuffle=True)
+    os.replace(tmp, path)
+
+
+def list_checkpoints(folder: Path) -> list[Path]:
+    if not folder.is_dir():
+        return []
+    return sorted(p for p in folder.iterdir() if p.name.endswith(CHECKPOINT_SUFFIX) and p.is_file())
+
+
+def checkpoint_keys(path: str | os.PathLike) -> dict[tuple[float, float, int], int]:
+    """(w/d, g, seed) -> steps done, for each trial a checkpoint holds ({} if unreadable)."""
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as f:
+            keys = zip(f["w_over_d"][()].tolist(), f["g"][()].tolist(), f["seed"][()].tolist())
+            return {(float(w), float(g), int(s)): int(n) for (w, g, s), n in zip(keys, f["trial_steps"][()].tolist())}
+    except (OSError, KeyError):
+        return {}
+
+
+def read_checkpoint(path: str | os.PathLike, config_json: str, device: str) -> dict[str, np.ndarray] | None:
+    """The arrays of a checkpoint if it was saved by this configuration on this
+    kind of device (a trial continues bit for bit only there), else None."""
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as f:
+            a = f.attrs
+            if (int(a.get("checkpoint_version", -1)) != CHECKPOINT_VERSION or a.get("config_json") != config_json
+                    or a.get("device_kind") != _device_kind(device)):  # fmt: skip
+                return None
+            return {name: f[name][()] for name in f}
+    except (OSError, KeyError):
+        return None
+
+
+class _Checkpointer:
+    """Saves a running batch's state to its own checkpoint file at most every
+    CHECKPOINT_SECONDS, after handing the trials that ended to the shard (so a
+    trial is always in the shard or in the checkpoint, or both)."""
+
+    def __init__(self, path: str, config_json: str, device: str, ended):
+        self.path, self.config_json, self.device, self.ended = path, config_json, device, ended
+        self._last = time.perf_counter()
+
+    def maybe(self, sim) -> None:
+        if time.perf_counter() - self._last < CHECKPOINT_SECONDS:
+            return
+        self.ended.close()
+        write_checkpoint(self.path, self.config_json, self.device, sim.checkpoint())
+        self._last = time.perf_counter()
+
+    def remove(self) -> None:
+        with contextlib.suppress(FileNotFoundError):
+            os.remove(self.path)
+
+
+def _resume_from_checkpoints(sim, paths: Sequence[str], config_json: str, device: str) -> int:
+    """Continue the trials of `sim` that a checkpoint holds (the latest state of
+    each); returns how many."""
+    wanted = {(t.w_over_d, t.g, t.seed): k for k, t in enumerate(sim.trials)}
+    best: dict[tuple[float, float, int], tuple[int, str]] = {}
+    for path in paths:
+        for key, steps in checkpoint_keys(path).items():
+            if key in wanted and steps > best.get(key, (-1, ""))[0]:
+                best[key] = (steps, path)
+    resumed = 0
+    for path in sorted({p for _, p in best.values()}):
+        saved = read_checkpoint(path, config_json, device)
+        if saved is None:
+            continue
+        rows, slots = [], []
+        for r, key in enumerate(zip(saved["w_over_d"].tolist(), saved["g"].tolist(), saved["seed"].tolist())):
+            key = (float(key[0]), float(key[1]), int(key[2]))
+            if best.get(key, (0, None))[1] == path:
+                rows.append(r)
+                slots.append(wanted[key])
+        sim.resume_trials(saved, rows, slots)
+        resumed += len(rows)
+    return resumed
+
+
+def _drop_spent_checkpoints(folder: Path, present: set) -> None:
+    """Delete the checkpoints whose every trial the archive already holds."""
+    for path in list_checkpoints(folder):
+        keys = checkpoint_keys(path)
+        if keys and set(keys) <= present:
+            with contextlib.suppress(OSError):
+                path.unlink()
 
 
 def _fsync_dir(folder: str) -> None:
@@ -900,6 +1038,8 @@ class CampaignOutcome:
     extra: int = 0
     """Trials in the archive that are not in this sweep's plan (e.g. from `hopper sim`)."""
     duplicates: int = 0
+    checkpointed: int = 0
+    """Missing trials that a checkpoint holds mid-run (they continue from there)."""
     bad_shards: list[str] = field(default_factory=list)
     trials: list[TrialSummary] = field(default_factory=list)
     """Trials run now."""
@@ -1087,6 +1227,9 @@ def run_sweep(
                     missing.setdefault((w, g), []).append(s)
             # round-robin over the conditions: every condition's first missing seed,
             # then every second one, ... (a partial sweep has even counts per point)
+            _drop_spent_checkpoints(folder, present)
+            held = {str(path): set(checkpoint_keys(path)) for path in list_checkpoints(folder)}
+            outcome.checkpointed = len(set().union(*held.values()) - present) if held else 0
             queues = list(missing.values())
             conditions = list(missing)
             pairs = [(*conditions[c], q[j]) for j in range(max(map(len, queues), default=0)) for c, q in enumerate(queues) if j < len(q)]
@@ -1096,7 +1239,8 @@ def run_sweep(
                 # 1/g: launches of one g each (largest g first), round-robin inside
                 pairs.sort(key=lambda p: -p[1])
             tasks_by_plan.append([
-                Task(i, plan.config.to_json(), tuple(pairs[j : j + size]), device, str(folder), prov_extra)
+                Task(i, plan.config.to_json(), tuple(pairs[j : j + size]), device, str(folder), prov_extra,
+                     tuple(p for p, keys in held.items() if not keys.isdisjoint(pairs[j : j + size])))
                 for j in range(0, len(pairs), size)
             ])  # fmt: skip
         # interleave the archives' tasks: every archive's first task, then every second one, ...
@@ -1131,6 +1275,7 @@ def run_sweep(
             # lost (a retried Dask task, an orphaned worker of a killed run)
             for i, folder in enumerate(folders):
                 merge(i, list_shards(folder))
+                _drop_spent_checkpoints(folder, present_sets[i])
 
         try:
             if order:
@@ -1163,7 +1308,7 @@ def run_sweep(
             planned_set = set(outcome.plan.planned(spec.seed, spec.trials))
             outcome.present_after = len(planned_set & present)
             outcome.extra = len(present - planned_set)
-            if not list_shards(folder) and not any(folder.glob("*.bad")):
+            if not list_shards(folder) and not list_checkpoints(folder) and not any(folder.glob("*.bad")):
                 with contextlib.suppress(OSError):
                     for leftover in folder.glob("*.tmp"):
                         leftover.unlink()

@@ -5,6 +5,10 @@ plane z = (3k + 1.5) h, h the cell size, so that a query (radius <= h) never
 reaches another trial's cells.  Each list is sorted by particle index, so force
 sums run in an order that does not depend on the hash grid, the batch size or
 when the list was rebuilt: results are bit-identical across batch sizes.
+
+The lists are stored slot-major, nbr[k, i] = k-th neighbour of particle i, so
+that the threads of a GPU warp (consecutive i) read the k-th entries of their
+lists from one contiguous line instead of 32 rows max_nbr * 4 bytes apart.
 """
 
 
@@ -42,7 +46,7 @@ def neighbor_kernels(scalar):
         trial_running: wp.array(dtype=wp.int32),  # 1 while the trial runs, (T,)
         cutoff: scalar,  # list radius = interaction range + skin [<R>]
         query_radius: float,
-        nbr: wp.array2d(dtype=wp.int32),  # out: neighbour indices, (P, max_nbr)
+        nbr: wp.array2d(dtype=wp.int32),  # out: neighbour indices, (max_nbr, P): slot-major, see module doc
         nbr_count: wp.array(dtype=wp.int32),  # out: (P,)
         x_ref: wp.array(dtype=vec2),  # out: positions at build time, (P,)
         overflow: wp.array(dtype=wp.int32),  # out: max list length seen, (1,)
@@ -52,7 +56,7 @@ def neighbor_kernels(scalar):
         x_ref[i] = x[i]
         if alive[i] == 0 or trial_running[trial_slot[i]] == 0:
             return
-        max_nbr = nbr.shape[1]
+        max_nbr = nbr.shape[0]
         xi = x[i]
         ti = trial_slot[i]
         c2 = cutoff * cutoff
@@ -64,21 +68,21 @@ def neighbor_kernels(scalar):
                 d = x[j] - xi
                 if wp.dot(d, d) < c2:
                     if count < max_nbr:
-                        nbr[i, count] = j
+                        nbr[count, i] = j
                     count += 1
         if count > max_nbr:
             wp.atomic_max(overflow, 0, count)
         n = wp.min(count, max_nbr)
         # insertion sort by index: a summation order independent of the grid
         for a in range(1, n):
-            key = nbr[i, a]
+            key = nbr[a, i]
             b = a - 1
             while b >= 0:
-                if nbr[i, b] <= key:
+                if nbr[b, i] <= key:
                     break
-                nbr[i, b + 1] = nbr[i, b]
+                nbr[b + 1, i] = nbr[b, i]
                 b -= 1
-            nbr[i, b + 1] = key
+            nbr[b + 1, i] = key
         nbr_count[i] = n
 
     return SimpleNamespace(lift_points=lift_points, build_lists=build_lists)

@@ -7,6 +7,9 @@
 #   bash scripts/gpu_session.sh suite       scripts/gpu_suite.py (correctness + bench speed)
 #   bash scripts/gpu_session.sh campaigns   start the first session's campaigns in the background (setsid)
 #   bash scripts/gpu_session.sh campaigns2  the second session's: finish archive/in_progress, N = 200 at g = 3e-3
+#   bash scripts/gpu_session.sh campaigns3  the third's: the 800-particle grid again (from its checkpoints),
+#                                           200 particles at g = 1e-3 with the implicit method (dt 10)
+#   bash scripts/gpu_session.sh more NAME W G DT  one more implicit 200-particle sweep (100 trials per w/d)
 #   bash scripts/gpu_session.sh wait S      wait up to S seconds (less if all campaigns end), then snapshot
 #   bash scripts/gpu_session.sh snapshot    everything so far -> $OUT/session.tgz.NN (<= 15 MB parts)
 #
@@ -57,6 +60,27 @@ campaigns2)
   setsid nohup bash -c "
     $HOP sweep ${common[*]} --w-over-d 1.6,1.8,2.0,2.2,2.4,2.6,2.8 --g 3e-3 --trials 100 --particles 200 --seed 2032 --out $CAMP/N200_g3e-3.h5
   " > "$CAMP/queue1.log" 2>&1 < /dev/null &
+  sleep 2
+  echo "started: $(pgrep -fc 'hopper sweep') sweeps"
+  ;;
+campaigns3)
+  # the third session's plan (docs/gpu.md): the 800-particle g = 1e-2 grid from
+  # archive/in_progress (shard and checkpoints), and the g-sweep at 200 particles
+  # with the implicit method at g.dt <= 1e-2 (docs/numerics.md section 5)
+  cd "$CAMP"
+  cp -r "$ROOT/archive/in_progress/paper_g1e-2.h5" "$ROOT/archive/in_progress/paper_g1e-2.h5.shards" "$CAMP/"
+  setsid nohup bash -c "
+    $HOP sweep --device cuda --solver lagged --resume --w-over-d 1.25,1.4,1.6,1.8,2.0,2.2,2.4 --g 1e-2 --trials 100 --seed 2028 --out $CAMP/paper_g1e-2.h5
+  " > "$CAMP/queue2.log" 2>&1 < /dev/null &
+  bash "$0" more N200_g1e-3_implicit 1.8,2.0,2.2,2.4,2.6,2.8,3.0 1e-3 10
+  ;;
+more)
+  # more NAME W_OVER_D G DT: 200 particles, implicit, 100 trials per w/d, seed from NAME
+  cd "$CAMP"
+  seed=$(( $(printf '%s' "$2" | cksum | cut -d' ' -f1) % 100000 ))
+  setsid nohup bash -c "
+    $HOP sweep --device cuda --integrator implicit --dt $5 --resume --w-over-d $3 --g $4 --trials 100 --particles 200 --seed $seed --out $CAMP/$2.h5
+  " > "$CAMP/queue_$2.log" 2>&1 < /dev/null &
   sleep 2
   echo "started: $(pgrep -fc 'hopper sweep') sweeps"
   ;;

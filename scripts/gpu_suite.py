@@ -146,6 +146,23 @@ def _():
     return rows
 
 
+@section("bench_core")
+def _():
+    """The short re-measure of a later session: N = 800 only, lagged RK4 over the
+    trials axis, the exact solver and the implicit method (dt 10) at 1024 trials."""
+    rows = speed_suite("cuda", [800], [1, 16, 128, 1024, 4096], ["lagged"], 200,
+                       progress=lambda r: print(json.dumps(r), flush=True))
+    rows += speed_suite("cuda", [800], [1024], ["exact"], 100, progress=lambda r: print(json.dumps(r), flush=True))
+    base = preset("paper")
+    implicit = replace(base, numerics=replace(base.numerics, integrator="implicit", dt=10.0, solver="exact"))
+    for t in (128, 1024):
+        rows.append(speed_point(implicit, "cuda", 800, t, 50))
+        print(json.dumps(rows[-1]), flush=True)
+    report["sections"]["bench_core_rows"] = rows
+    save()
+    return rows
+
+
 @section("bandwidth_probe")
 def _():
     """The device's streaming bandwidth (a copy of 1 GiB), and the time of each

@@ -54,6 +54,40 @@ def test_a_trial_is_the_same_alone_or_in_a_batch(solver):
     np.testing.assert_array_equal(alone.final_positions, mate.final_positions)
 
 
+@pytest.mark.parametrize("solver", ["lagged", "exact"])
+def test_a_checkpointed_trial_continues_bit_for_bit_in_another_batch(solver):
+    """Stop a batch mid-run (in settling for one trial, mid-flow for another),
+    save the running trials, continue them in a batch of another size and order:
+    every result equals the uninterrupted run's."""
+    cfg = config(30, solver=solver, half_width=8.0)
+    specs = [TrialSpec(1.5, G, 5), TrialSpec(0.7, 0.08, 3)]
+    whole = run(cfg, specs)
+    stopped = Simulation(cfg, specs, "cpu")
+    stopped.run(max_steps=700)
+    saved = stopped.checkpoint()
+    assert sorted(saved["seed"].tolist()) == [3, 5] and saved["x"].shape == (2, 30, 2)
+    assert saved["trial_steps"].min() >= 700
+    later = Simulation(cfg, [TrialSpec(2.5, G, 9), specs[1], specs[0]], "cpu")
+    rows = {int(s): r for r, s in enumerate(saved["seed"])}
+    later.resume_trials(saved, [rows[3], rows[5]], [1, 2])
+    np.testing.assert_array_equal(later.state.trial_steps.numpy()[[1, 2]], saved["trial_steps"][[rows[3], rows[5]]])
+    again = later.run()
+    for a, b in ((whole[0], again[2]), (whole[1], again[1])):
+        assert (a.outcome, a.steps, a.force_evals, a.cg_iters) == (b.outcome, b.steps, b.force_evals, b.cg_iters)
+        assert a.t_end == b.t_end and a.t_settle == b.t_settle
+        np.testing.assert_array_equal(a.exit_times, b.exit_times)
+        np.testing.assert_array_equal(a.final_positions, b.final_positions)
+        np.testing.assert_array_equal(a.arch_ids, b.arch_ids)
+    # the continuation starts from the saved state, not from the seed's fill
+    marked = {**saved, "trial_steps": saved["trial_steps"] + 1000}
+    other = Simulation(cfg, specs, "cpu")
+    other.resume_trials(marked, [rows[5]], [0])
+    assert other.run()[0].steps == whole[0].steps + 1000
+    # a row put into another trial's slot is refused
+    with pytest.raises(ConfigError, match="not trial"):
+        Simulation(cfg, specs, "cpu").resume_trials(saved, [rows[3]], [0])
+
+
 def test_bad_configuration_is_one_clear_error(small):
     with pytest.raises(ConfigError, match="w/d"):
         Simulation(small, [TrialSpec(-1.0, G, 1)])

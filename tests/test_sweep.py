@@ -495,3 +495,36 @@ def test_cuda_tasks_group_trials_by_g_largest_first(tmp_path, monkeypatch):
         [(0.6, 0.1), (2.0, 0.1), (0.6, 0.1), (2.0, 0.1)],
         [(0.6, 0.02), (2.0, 0.02), (0.6, 0.02), (2.0, 0.02)],
     ]
+
+
+def test_a_launch_killed_midway_continues_its_trials_from_their_checkpoint(tmp_path, monkeypatch):
+    """A worker saves its running trials' state; a resumed sweep continues them
+    from there (not from the start), and the finished archive equals an
+    uninterrupted sweep's, trial for trial, bit for bit."""
+    import hopper.sweep as sweep_module
+    from hopper.sweep import list_checkpoints
+
+    reference = tmp_path / "ref.h5"
+    run_sweep(tiny_spec(reference, trials=3, w=(0.6, 2.0)))
+    monkeypatch.setattr(sweep_module, "_launches", lambda device, specs: [specs])
+    monkeypatch.setattr(sweep_module, "CHECKPOINT_SECONDS", 0.0)
+    original, calls = sweep_module._Checkpointer.maybe, []
+
+    def killed_after_three(self, sim):
+        original(self, sim)
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt  # the machine went away
+
+    monkeypatch.setattr(sweep_module._Checkpointer, "maybe", killed_after_three)
+    out = tmp_path / "killed.h5"
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(tiny_spec(out, trials=3, w=(0.6, 2.0)), batch=6)
+    (saved,) = list_checkpoints(shard_folder(out))
+    monkeypatch.setattr(sweep_module._Checkpointer, "maybe", original)
+    resumed_reports = []
+    summary = run_sweep(tiny_spec(out, trials=3, w=(0.6, 2.0)), batch=6, resume=True, on_report=resumed_reports.append)
+    assert summary.complete and summary.campaigns[0].checkpointed == 6
+    assert sum(r.resumed for r in resumed_reports) == 6
+    assert by_key(out) == by_key(reference)
+    assert not shard_folder(out).exists()  # the spent checkpoint is gone with the shards
