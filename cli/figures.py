@@ -27,6 +27,7 @@ def figures(
     particles: Optional[int] = typer.Option(None, "--particles", help="Draw only trials with this N0."),
     formats: str = typer.Option("png,pdf", "--formats", help="Comma-separated: png, pdf, svg."),
     level: float = typer.Option(0.90, "--level", min=0.5, max=0.999, help="Confidence level of the Gompertz intervals."),
+    across_numerics: bool = typer.Option(False, "--across-numerics", help="Analyse archives that differ only in their numerics (integrator, dt, solver) as one campaign, e.g. a g-sweep run with RK4 at large g and the implicit method at small g; each (w/d, g) must come from one method."),
 ) -> None:
     """Draw the paper's simulation figures 3a-b, 4a-b, 5a-b (per g), 6a-b, 7a-b and 9a of Tao, Wilson & Weeks (2021)."""
     chosen = tuple(f.strip().lower() for f in formats.split(",") if f.strip())
@@ -34,7 +35,7 @@ def figures(
     if bad or not chosen:
         raise fail(f"unknown format(s) {', '.join(bad) or '(none)'}; choose from {', '.join(FORMATS)}")
     try:
-        groups = group_by_configuration(files)
+        groups = group_by_configuration(files, across_numerics)
     except ArchiveError as exc:
         raise fail(str(exc)) from None
     drawn = 0
@@ -43,7 +44,7 @@ def figures(
         # archives of different base configurations are drawn apart, each in its own folder
         folder = out / label if label else out
         try:
-            analysis = analyse(load_trials(members), n_boot=0, level=level, n_particles=particles)
+            analysis = analyse(load_trials(members, across_numerics), n_boot=0, level=level, n_particles=particles)
             written, skipped = make_figures(analysis, folder, paper=paper, formats=chosen)
             analyses.append((label, analysis))
         except (ArchiveError, AnalysisError) as exc:

@@ -126,6 +126,7 @@ def fit(
     bootstrap: int = typer.Option(500, "--bootstrap", min=0, help="Bootstrap replicates for the KS p-value (0: skip)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the bootstrap."),
     level: float = typer.Option(0.90, "--level", min=0.5, max=0.999, help="Confidence level of the Gompertz intervals."),
+    across_numerics: bool = typer.Option(False, "--across-numerics", help="Analyse archives that differ only in their numerics (integrator, dt, solver) as one campaign, e.g. a g-sweep run with RK4 at large g and the implicit method at small g; each (w/d, g) must come from one method."),
     particles: Optional[int] = typer.Option(None, "--particles", help="Analyse only trials with this N0."),
     hazard: bool = typer.Option(False, "--hazard", help="Also print the hazard tables."),
     experiments: bool = typer.Option(False, "--experiments", help="Also print the experimental softness table."),
@@ -135,9 +136,9 @@ def fit(
     Archives of different base configurations are analysed apart: one set of
     tables per configuration (files in OUT/<label>/; --json: an object keyed by label)."""
     try:
-        groups = group_by_configuration(files)
+        groups = group_by_configuration(files, across_numerics)
         analyses = [
-            (label, analyse(load_trials(members), n_boot=bootstrap, seed=seed, level=level, n_particles=particles))
+            (label, analyse(load_trials(members, across_numerics), n_boot=bootstrap, seed=seed, level=level, n_particles=particles))
             for label, members in groups
         ]
     except (ArchiveError, AnalysisError) as exc:

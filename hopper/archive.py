@@ -348,11 +348,20 @@ def open_archive(path: str | os.PathLike) -> Campaign:
         raise ArchiveError(f"archive {path} is corrupted: {_one_line(exc)}") from exc
 
 
-def load_trials(paths: Sequence[str | os.PathLike]) -> dict[str, np.ndarray]:
+#: The configuration fields that ``across_numerics`` lets differ between archives
+#: analysed together: how the equations are integrated, not what they are.
+NUMERICS_PREFIX = "numerics."
+
+
+def load_trials(paths: Sequence[str | os.PathLike], across_numerics: bool = False) -> dict[str, np.ndarray]:
     """Concatenate the per-trial tables (:data:`TRIAL_COLUMNS`) of several archives.
 
     The archives must share one base configuration, and no (w/d, g, seed) may
     appear twice (the same trial counted twice would bias every estimate).
+    across_numerics: the archives may differ in their numerics (integrator, dt,
+    solver, ...) too, e.g. RK4 at g = 1e-2 and the implicit method at g = 1e-3 in
+    one g-sweep, but each condition (w/d, g) must then come from archives of one
+    numerics (a point averaged over two methods would hide their difference).
     ``outcome`` is decoded to str.  Raises ArchiveError on an empty list, zero
     trials in total, mismatched configurations or a repeated trial.
     """
@@ -360,12 +369,23 @@ def load_trials(paths: Sequence[str | os.PathLike]) -> dict[str, np.ndarray]:
         raise ArchiveError("no archives given")
     campaigns = [open_archive(p) for p in paths]
     first = campaigns[0]
+    ignore = (NUMERICS_PREFIX,) if across_numerics else ()
     for other in campaigns[1:]:
-        diff = _config_difference(first.config, other.config)
+        diff = _config_difference(first.config, other.config, ignore)
         if diff:
             raise ArchiveError(
                 f"{first.path} and {other.path} were made with different configurations ({diff}); analyse them separately"
             )
+    if across_numerics:
+        numerics_of: dict[tuple[float, float], Campaign] = {}
+        for c in campaigns:
+            for cond in set(zip(c.trials["w_over_d"].tolist(), c.trials["g"].tolist())):
+                holder = numerics_of.setdefault(cond, c)
+                if holder is not c and holder.config.numerics != c.config.numerics:
+                    raise ArchiveError(
+                        f"w/d = {cond[0]:g}, g = {cond[1]:g} is in {holder.path} and in {c.path}, made with different numerics "
+                        f"({_config_difference(holder.config, c.config)}); one condition must come from one method"
+                    )
     table = {name: np.concatenate([c.trials[name] for c in campaigns]) for name in TRIAL_COLUMNS}
     if len(table["seed"]) == 0:
         raise ArchiveError(f"no trials in {', '.join(c.path for c in campaigns)}")
@@ -378,16 +398,18 @@ def load_trials(paths: Sequence[str | os.PathLike]) -> dict[str, np.ndarray]:
     return table
 
 
-def group_by_configuration(paths: Sequence[str | os.PathLike]) -> list[tuple[str, list[str]]]:
+def group_by_configuration(paths: Sequence[str | os.PathLike], across_numerics: bool = False) -> list[tuple[str, list[str]]]:
     """Split archives into groups of one base configuration (those that
     :func:`load_trials` can analyse together), in the order first seen.  Each
     group gets a label naming its values of the fields that differ between the
-    groups, e.g. 'n_particles-100_half_width-10' ('' for a single group)."""
+    groups, e.g. 'n_particles-100_half_width-10' ('' for a single group).
+    across_numerics: archives that differ only in their numerics share a group."""
     campaigns = [open_archive(p) for p in paths]
+    ignore = (NUMERICS_PREFIX,) if across_numerics else ()
     groups: list[tuple[SimConfig, list[str]]] = []
     for c in campaigns:
         for config, members in groups:
-            if not _config_difference(config, c.config):
+            if not _config_difference(config, c.config, ignore):
                 members.append(c.path)
                 break
         else:
@@ -396,7 +418,7 @@ def group_by_configuration(paths: Sequence[str | os.PathLike]) -> list[tuple[str
         return [("", groups[0][1])]
     flat = [_flatten(cfg.to_dict(), keep_none=True) for cfg, _ in groups]
     differing = [k for k in sorted(set().union(*flat)) if k not in ("scene.w_over_d", "physics.g")
-                 and len({repr(f.get(k)) for f in flat}) > 1]  # fmt: skip
+                 and not k.startswith(ignore) and len({repr(f.get(k)) for f in flat}) > 1]  # fmt: skip
     labels = []
     for f in flat:
         parts = [f"{k.split('.')[-1]}-{f.get(k)!s}" for k in differing[:3]]
@@ -870,15 +892,16 @@ def _describe_key(key: tuple[float, float, int]) -> str:
     return f"(w/d={w!r}, g={g!r}, seed={seed})"
 
 
-def _config_difference(stored: SimConfig, given: SimConfig) -> str:
-    """'' if the configurations agree apart from the condition (w/d, g), else the
-    first differing fields, e.g. 'numerics.dt: 0.1 in the archive, 0.05 given'."""
+def _config_difference(stored: SimConfig, given: SimConfig, ignore: tuple[str, ...] = ()) -> str:
+    """'' if the configurations agree apart from the condition (w/d, g) and the
+    fields starting with a prefix in ignore, else the first differing fields, e.g.
+    'numerics.dt: 0.1 in the archive, 0.05 given'."""
     a = _flatten(stored.to_dict(), keep_none=True)
     b = _flatten(given.to_dict(), keep_none=True)
     diffs = [
         f"{k}: {a.get(k)!r} in the archive, {b.get(k)!r} given"
         for k in sorted(set(a) | set(b))
-        if k not in ("scene.w_over_d", "physics.g") and a.get(k) != b.get(k)
+        if k not in ("scene.w_over_d", "physics.g") and not k.startswith(ignore) and a.get(k) != b.get(k)
     ]
     if len(diffs) > 3:
         diffs = [*diffs[:3], f"and {len(diffs) - 3} more"]

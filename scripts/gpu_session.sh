@@ -7,6 +7,7 @@
 #   bash scripts/gpu_session.sh suite       scripts/gpu_suite.py (correctness + bench speed)
 #   bash scripts/gpu_session.sh campaigns   start the first session's campaigns in the background (setsid)
 #   bash scripts/gpu_session.sh campaigns2  the second session's: finish archive/in_progress, N = 200 at g = 3e-3
+#   bash scripts/gpu_session.sh base        bench speed of the carried baseline wheel (.whlbase) at 1024 x 800
 #   bash scripts/gpu_session.sh campaigns3  the third's: the 800-particle grid again (from its checkpoints),
 #                                           200 particles at g = 1e-3 with the implicit method (dt 10)
 #   bash scripts/gpu_session.sh more NAME W G DT  one more implicit 200-particle sweep (100 trials per w/d)
@@ -62,6 +63,12 @@ campaigns2)
   " > "$CAMP/queue1.log" 2>&1 < /dev/null &
   sleep 2
   echo "started: $(pgrep -fc 'hopper sweep') sweeps"
+  ;;
+base)
+  # the previous commit's wheel, benchmarked in the same sitting as suite's bench_core
+  python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/sitebase .whlbase/*.whl
+  (cd /tmp && PYTHONPATH=/tmp/sitebase:/tmp/warp-site timeout "${2:-120}" /tmp/sitebase/bin/hopper bench speed --device cuda \
+     --particles 800 --trials 1024 --solvers lagged,exact --steps 200 --out "$CAMP/bench_base") 2>&1 | tail -n 12 | tee "$CAMP/bench_base.log"
   ;;
 campaigns3)
   # the third session's plan (docs/gpu.md): the 800-particle g = 1e-2 grid from

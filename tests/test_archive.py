@@ -25,6 +25,7 @@ from hopper.archive import (
     TRIAL_COLUMNS,
     ArchiveError,
     append_trials,
+    group_by_configuration,
     load_trials,
     open_archive,
 )
@@ -665,6 +666,29 @@ def test_load_trials(tmp_path):
     append_trials(other, replace(CONFIG, preset="weeks2017"), results[:1], PROVENANCE)
     with pytest.raises(ArchiveError, match="different configurations"):
         load_trials([a, other])
+
+
+def test_across_numerics_joins_a_g_sweep_run_with_two_methods_but_never_within_one_condition(tmp_path):
+    results = two_conditions()
+    implicit = replace(CONFIG, numerics=replace(CONFIG.numerics, integrator="implicit", dt=10.0))
+    rk4, imp, clash = (str(tmp_path / f"{n}.h5") for n in ("rk4", "implicit", "clash"))
+    append_trials(rk4, CONFIG, results[:4], PROVENANCE)  # w/d 1.6, g 1e-2
+    append_trials(imp, implicit, results[4:], PROVENANCE)  # w/d 2.4, g 3e-3
+    with pytest.raises(ArchiveError, match="numerics.dt"):
+        load_trials([rk4, imp])
+    assert [len(m) for _, m in group_by_configuration([rk4, imp])] == [1, 1]
+    table = load_trials([rk4, imp], across_numerics=True)
+    assert table["seed"].tolist() == [r.seed for r in results]
+    assert group_by_configuration([rk4, imp], across_numerics=True) == [("", [rk4, imp])]
+    # the same condition from both methods: refused even with a fresh seed
+    append_trials(clash, implicit, [replace(results[0], seed=99)], PROVENANCE)
+    with pytest.raises(ArchiveError, match="one condition must come from one method"):
+        load_trials([rk4, clash], across_numerics=True)
+    # and only the numerics may differ
+    other = str(tmp_path / "other.h5")
+    append_trials(other, replace(implicit, preset="weeks2017"), results[4:5], PROVENANCE)
+    with pytest.raises(ArchiveError, match="different configurations"):
+        load_trials([rk4, other], across_numerics=True)
 
 
 def _info_app() -> typer.Typer:
