@@ -242,7 +242,8 @@ class Simulation:
         self.x_ref = wp.zeros(P, dtype=vec2)
         self.points = wp.zeros(P, dtype=wp.vec3)
         self.max_nbr = 24
-        self.nbr = wp.zeros((self.max_nbr, P), dtype=wp.int32)  # slot-major (kernels/neighbors.py)
+        # one row per particle: slot-major rows measured 7 % slower on the H100 (BENCHMARKS.md)
+        self.nbr = wp.zeros((P, self.max_nbr), dtype=wp.int32)
         self.nbr_count = wp.zeros(P, dtype=wp.int32)
         self.overflow = wp.zeros(1, dtype=wp.int32)
         self.stale = wp.zeros(1, dtype=wp.int32)
@@ -289,7 +290,7 @@ class Simulation:
             if longest <= self.max_nbr:
                 return
             self.max_nbr = longest + 8
-            self.nbr = wp.zeros((self.max_nbr, st.P), dtype=wp.int32, device=self.device)
+            self.nbr = wp.zeros((st.P, self.max_nbr), dtype=wp.int32, device=self.device)
             self._step_graph = None  # the captured step holds the old list's pointer
 
     # -- one step -------------------------------------------------------------------

@@ -87,8 +87,8 @@ def integrate_kernels(scalar):
         """target[k] = max(target[k], value).  The plain read first skips the
         atomic where it cannot win: a float atomic max is a compare-and-swap loop,
         and ~800 particles of a trial (every particle, for the chunk maximum)
-        contend for one address (on an H100 at 1024 x 800 the end-of-step kernel
-        took 0.27 ms, 37 % of the step, commit 8c69eb4).  Order independent:
+        contend for one address.  (On an H100 at 1024 x 800 it did not shorten the
+        end-of-step kernel, 0.271 -> 0.277 ms: BENCHMARKS.md.)  Order independent:
         stored values only grow within a step."""
         if value > target[k]:
             wp.atomic_max(target, k, value)

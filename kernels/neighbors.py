@@ -5,10 +5,6 @@ plane z = (3k + 1.5) h, h the cell size, so that a query (radius <= h) never
 reaches another trial's cells.  Each list is sorted by particle index, so force
 sums run in an order that does not depend on the hash grid, the batch size or
 when the list was rebuilt: results are bit-identical across batch sizes.
-
-The lists are stored slot-major, nbr[k, i] = k-th neighbour of particle i, so
-that the threads of a GPU warp (consecutive i) read the k-th entries of their
-lists from one contiguous line instead of 32 rows max_nbr * 4 bytes apart.
 """
 
 
@@ -46,7 +42,7 @@ def neighbor_kernels(scalar):
         trial_running: wp.array(dtype=wp.int32),  # 1 while the trial runs, (T,)
         cutoff: scalar,  # list radius = interaction range + skin [<R>]
         query_radius: float,
-        nbr: wp.array2d(dtype=wp.int32),  # out: neighbour indices, (max_nbr, P): slot-major, see module doc
+        nbr: wp.array2d(dtype=wp.int32),  # out: neighbour indices, (P, max_nbr)
         nbr_count: wp.array(dtype=wp.int32),  # out: (P,)
         x_ref: wp.array(dtype=vec2),  # out: positions at build time, (P,)
         overflow: wp.array(dtype=wp.int32),  # out: max list length seen, (1,)
@@ -56,7 +52,7 @@ def neighbor_kernels(scalar):
         x_ref[i] = x[i]
         if alive[i] == 0 or trial_running[trial_slot[i]] == 0:
             return
-        max_nbr = nbr.shape[0]
+        max_nbr = nbr.shape[1]
         xi = x[i]
         ti = trial_slot[i]
         c2 = cutoff * cutoff
@@ -68,21 +64,21 @@ def neighbor_kernels(scalar):
                 d = x[j] - xi
                 if wp.dot(d, d) < c2:
                     if count < max_nbr:
-                        nbr[count, i] = j
+                        nbr[i, count] = j
                     count += 1
         if count > max_nbr:
             wp.atomic_max(overflow, 0, count)
         n = wp.min(count, max_nbr)
         # insertion sort by index: a summation order independent of the grid
         for a in range(1, n):
-            key = nbr[a, i]
+            key = nbr[i, a]
             b = a - 1
             while b >= 0:
-                if nbr[b, i] <= key:
+                if nbr[i, b] <= key:
                     break
-                nbr[b + 1, i] = nbr[b, i]
+                nbr[i, b + 1] = nbr[i, b]
                 b -= 1
-            nbr[b + 1, i] = key
+            nbr[i, b + 1] = key
         nbr_count[i] = n
 
     return SimpleNamespace(lift_points=lift_points, build_lists=build_lists)

@@ -65,7 +65,7 @@ def solve_kernels(scalar):
         diag = drag_coefficient(ri, m)
         vsum = vec2(scalar(0.0), scalar(0.0))
         for k in range(nbr_count[i]):
-            j = nbr[k, i]
+            j = nbr[i, k]
             if alive[j] != 0:
                 xj = x[j]
                 rj = radius[j]
@@ -102,7 +102,7 @@ def solve_kernels(scalar):
         diag = drag_coefficient(ri, m)
         usum = vec2(scalar(0.0), scalar(0.0))
         for k in range(nbr_count[i]):
-            j = nbr[k, i]
+            j = nbr[i, k]
             if alive[j] != 0:
                 xj = x[j]
                 rj = radius[j]
@@ -259,7 +259,7 @@ def solve_kernels(scalar):
         ri = radius[i]
         s = vec2(scalar(0.0), scalar(0.0))
         for k in range(nbr_count[i]):
-            j = nbr[k, i]
+            j = nbr[i, k]
             if alive[j] != 0:
                 if coupled(xi, x_in[j], ri, radius[j], m) != 0:
                     s += direction[j]

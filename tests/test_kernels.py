@@ -35,7 +35,7 @@ def test_neighbour_lists_are_complete_sorted_and_per_trial():
     piles = [random_pile(rng, 100, spread=5.0) for _ in range(2)]
     sim = constructed(cfg, [p[0] for p in piles], [p[1] for p in piles])
     sim.max_nbr = 4  # force an overflow and the regrowth path
-    sim.nbr = sim.nbr[:4]  # slot-major (max_nbr, P)
+    sim.nbr = sim.nbr[:, :4]
     sim.rebuild_lists()
     assert sim.max_nbr > 4
     nbr, count = sim.nbr.numpy(), sim.nbr_count.numpy()
@@ -43,7 +43,7 @@ def test_neighbour_lists_are_complete_sorted_and_per_trial():
         dist = np.linalg.norm(x[:, None] - x[None], axis=-1)
         for i in range(100):
             gi = 100 * k + i
-            got = nbr[: count[gi], gi]
+            got = nbr[gi, : count[gi]]
             expect = 100 * k + np.flatnonzero((dist[i] < sim.cutoff) & (np.arange(100) != i))
             np.testing.assert_array_equal(got, expect)  # complete, sorted, same trial only
 
