@@ -19,6 +19,7 @@
 # into the archives or sit in their .shards folders, both in the snapshot.
 set -u
 ROOT=$(pwd)
+SELF="$ROOT/scripts/gpu_session.sh"  # not $0: subcommands cd to /tmp/camp first
 CAMP=/tmp/camp
 mkdir -p "$CAMP"
 [ -f /tmp/hopper-env.sh ] && . /tmp/hopper-env.sh
@@ -79,7 +80,7 @@ campaigns3)
   setsid nohup bash -c "
     $HOP sweep --device cuda --solver lagged --resume --w-over-d 1.25,1.4,1.6,1.8,2.0,2.2,2.4 --g 1e-2 --trials 100 --seed 2028 --out $CAMP/paper_g1e-2.h5
   " > "$CAMP/queue2.log" 2>&1 < /dev/null &
-  bash "$0" more N200_g1e-3_implicit 1.8,2.0,2.2,2.4,2.6,2.8,3.0 1e-3 10
+  bash "$SELF" more N200_g1e-3_implicit 1.8,2.0,2.2,2.4,2.6,2.8,3.0 1e-3 10
   ;;
 more)
   # more NAME W_OVER_D G DT: 200 particles, implicit, 100 trials per w/d, seed from NAME
@@ -119,7 +120,7 @@ snapshot)
 wait)
   end=$((SECONDS + ${2:-540}))
   while [ $SECONDS -lt $end ] && pgrep -f "hopper sweep" > /dev/null; do sleep 5; done
-  bash "$0" snapshot
+  bash "$SELF" snapshot
   ;;
 *)
   sed -n 2,15p "$0"
