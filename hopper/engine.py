@@ -248,9 +248,14 @@ class Simulation:
         self.overflow = wp.zeros(1, dtype=wp.int32)
         self.stale = wp.zeros(1, dtype=wp.int32)
         self.chunk_vmax = wp.zeros(1, dtype=S)
+        # end of step: per-particle clog metric, |v_y| (both / g) and in-hopper flag,
+        # (P,), reduced per trial by reduce_trials into the (T,) arrays below
+        self.part_vmax = wp.zeros(P, dtype=S)
+        self.part_vymax = wp.zeros(P, dtype=S)
+        self.part_in_hopper = wp.zeros(P, dtype=S)
         self.trial_vmax = wp.zeros(T, dtype=S)
         self.trial_vymax = wp.zeros(T, dtype=S)
-        self.trial_in_hopper = wp.zeros(T, dtype=wp.int32)
+        self.trial_in_hopper = wp.zeros(T, dtype=S)  # an exact count, held in the scalar type
         self.trial_unstable = wp.zeros(T, dtype=wp.int32)
         # exact solver scratch
         self.diag = wp.zeros(P, dtype=S)
@@ -454,9 +459,17 @@ class Simulation:
             inputs=[self.xbuf[last % 2], self.vbuf[last % 2], self.ksum, st.radius, st.trial_slot, st.trial_status,
                     st.trial_running, st.trial_time, st.trial_g, self.x_ref, S(num.dt), S(0.5 * num.skin),
                     S(pr.removal_y), CLOG_VY if pr.clog_component == "vy" else CLOG_SPEED],
-            outputs=[st.x, st.v_last, st.v_step, st.reversals, st.reversal_speed, st.alive, st.exited, st.exit_time, self.trial_vmax, self.trial_vymax,
-                     self.trial_in_hopper, self.trial_unstable, self.chunk_vmax, self.stale],
+            outputs=[st.x, st.v_last, st.v_step, st.reversals, st.reversal_speed, st.alive, st.exited, st.exit_time, self.part_vmax, self.part_vymax,
+                     self.part_in_hopper, self.trial_unstable, self.chunk_vmax, self.stale],
         )  # fmt: skip
+        per_trial = (st.T, st.N)
+        wp.launch_tiled(
+            self.k_int.reduce_trials,
+            dim=[st.T],
+            inputs=[self.part_in_hopper.reshape(per_trial), self.part_vmax.reshape(per_trial), self.part_vymax.reshape(per_trial), st.N],
+            outputs=[self.trial_in_hopper, self.trial_vmax, self.trial_vymax],
+            block_dim=REDUCE_TILE,
+        )
         wp.launch(
             self.k_int.update_trials,
             dim=st.T,

@@ -16,6 +16,7 @@ import warp as wp
 wp.set_module_options({"enable_backward": False})
 
 from hopper.kernels.forces import force_functions
+from hopper.kernels.solve import REDUCE_TILE
 
 # Trial status codes (trial_status array).
 SETTLING = 0
@@ -84,12 +85,12 @@ def integrate_kernels(scalar):
 
     @wp.func
     def max_into(target: wp.array(dtype=scalar), k: int, value: scalar):
-        """target[k] = max(target[k], value).  The plain read first skips the
-        atomic where it cannot win: a float atomic max is a compare-and-swap loop,
-        and ~800 particles of a trial (every particle, for the chunk maximum)
-        contend for one address.  (On an H100 at 1024 x 800 it did not shorten the
-        end-of-step kernel, 0.271 -> 0.277 ms: BENCHMARKS.md.)  Order independent:
-        stored values only grow within a step."""
+        """target[k] = max(target[k], value), for the chunk's maximum speed (one
+        address for the whole batch, kept across the steps of a chunk).  The plain
+        read first skips the atomic where it cannot win: a float atomic max is a
+        compare-and-swap loop.  Useless for maxima reset every step (every thread
+        then reads 0 and wins), which is why the per-trial maxima are tile
+        reductions (reduce_trials).  Order independent: values only grow."""
         if value > target[k]:
             wp.atomic_max(target, k, value)
 
@@ -117,9 +118,9 @@ def integrate_kernels(scalar):
         alive: wp.array(dtype=wp.int32),  # in/out
         exited: wp.array(dtype=wp.int32),  # in/out
         exit_time: wp.array(dtype=wp.float64),  # in/out
-        trial_vmax: wp.array(dtype=scalar),  # out: max clog metric / g above the exit
-        trial_vymax: wp.array(dtype=scalar),  # out: max |v_y| / g above the exit
-        trial_in_hopper: wp.array(dtype=wp.int32),  # out: particles not yet out
+        part_vmax: wp.array(dtype=scalar),  # out: clog metric / g above the exit, else 0, (P,)
+        part_vymax: wp.array(dtype=scalar),  # out: |v_y| / g above the exit, else 0, (P,)
+        part_in_hopper: wp.array(dtype=scalar),  # out: 1 if not yet out, else 0, (P,)
         trial_unstable: wp.array(dtype=wp.int32),  # out
         chunk_vmax: wp.array(dtype=scalar),  # out: (1,) max speed over the chunk
         stale: wp.array(dtype=wp.int32),  # out: (1,) some list went stale
@@ -163,19 +164,27 @@ def integrate_kernels(scalar):
             wp.atomic_max(trial_unstable, t, BLOW_UP)
         if not (wp.abs(p[0]) + wp.abs(p[1]) < scalar(1.0e7)):
             wp.atomic_max(trial_unstable, t, BLOW_UP)
+        # The per-trial count and maxima of these are taken by reduce_trials (a
+        # tile reduction per trial), not by atomics here: 800 particles of a trial
+        # hitting one counter every step serialise (BENCHMARKS.md, 2026-12-15).
+        # A particle that has left writes zeros, which it then keeps once dead.
+        in_hopper = scalar(0.0)
+        metric = scalar(0.0)
+        vy = scalar(0.0)
         if exited[i] == 0:
             if trial_status[t] == FLOWING and p[1] < scalar(0.0):
                 exited[i] = 1
                 exit_time[i] = trial_time[t] + wp.float64(dt)
             else:
-                wp.atomic_add(trial_in_hopper, t, 1)
+                in_hopper = scalar(1.0)
                 if p[1] > scalar(0.0):
                     vy = rest_vy / g
-                    max_into(trial_vymax, t, vy)
-                    if clog_component == CLOG_VY:
-                        max_into(trial_vmax, t, vy)
-                    else:
-                        max_into(trial_vmax, t, rest_speed / g)
+                    metric = vy
+                    if clog_component != CLOG_VY:
+                        metric = rest_speed / g
+        part_in_hopper[i] = in_hopper
+        part_vmax[i] = metric
+        part_vymax[i] = vy
         if p[1] < removal_y:
             alive[i] = 0
         max_into(chunk_vmax, 0, speed)
@@ -191,9 +200,9 @@ def integrate_kernels(scalar):
         clog_speed: scalar,
         trial_max_time: wp.array(dtype=wp.float64),
         trial_max_settle: wp.array(dtype=wp.float64),
-        trial_vmax: wp.array(dtype=scalar),  # in, reset to 0
-        trial_vymax: wp.array(dtype=scalar),  # in, reset to 0
-        trial_in_hopper: wp.array(dtype=wp.int32),  # in, reset to 0
+        trial_vmax: wp.array(dtype=scalar),  # in: max clog metric / g above the exit
+        trial_vymax: wp.array(dtype=scalar),  # in: max |v_y| / g above the exit
+        trial_in_hopper: wp.array(dtype=scalar),  # in: particles not yet out (an exact count)
         trial_unstable: wp.array(dtype=wp.int32),
         trial_status: wp.array(dtype=wp.int32),  # in/out
         trial_running: wp.array(dtype=wp.int32),  # out
@@ -210,7 +219,7 @@ def integrate_kernels(scalar):
             return
         trial_steps[t] = trial_steps[t] + wp.int64(1)
         trial_evals[t] = trial_evals[t] + wp.int64(n_stages)
-        in_hopper = trial_in_hopper[t]
+        in_hopper = wp.int32(trial_in_hopper[t])
         trial_remaining[t] = in_hopper
         if trial_unstable[t] != 0:
             status = UNSTABLE
@@ -234,8 +243,31 @@ def integrate_kernels(scalar):
         trial_status[t] = status
         if status > FLOWING:
             trial_running[t] = 0
-        trial_vmax[t] = scalar(0.0)
-        trial_vymax[t] = scalar(0.0)
-        trial_in_hopper[t] = 0
 
-    return SimpleNamespace(finalize_step=finalize_step, update_trials=update_trials)
+    @wp.kernel
+    def reduce_trials(
+        part_in_hopper: wp.array2d(dtype=scalar),  # (T, N) finalize_step's per-particle values
+        part_vmax: wp.array2d(dtype=scalar),
+        part_vymax: wp.array2d(dtype=scalar),
+        n: int,
+        trial_in_hopper: wp.array(dtype=scalar),  # out: (T,) row sums
+        trial_vmax: wp.array(dtype=scalar),  # out: (T,) row maxima
+        trial_vymax: wp.array(dtype=scalar),  # out: (T,) row maxima
+    ):
+        """Per trial: particles in the hopper and the two maxima, one tile block
+        per trial.  Sums of 0/1 and maxima are exact in any order: the results
+        are those of the atomics they replace, bit for bit.  Tiles past a row's
+        end load zeros, which neither sums nor maxima of values >= 0 notice."""
+        t, lane = wp.tid()
+        count = wp.tile_zeros(shape=1, dtype=scalar)
+        vmax = wp.tile_zeros(shape=1, dtype=scalar)
+        vymax = wp.tile_zeros(shape=1, dtype=scalar)
+        for j in range(0, n, REDUCE_TILE):
+            count += wp.tile_sum(wp.tile_load(part_in_hopper[t], shape=REDUCE_TILE, offset=j))
+            vmax = wp.tile_map(wp.max, vmax, wp.tile_max(wp.tile_load(part_vmax[t], shape=REDUCE_TILE, offset=j)))
+            vymax = wp.tile_map(wp.max, vymax, wp.tile_max(wp.tile_load(part_vymax[t], shape=REDUCE_TILE, offset=j)))
+        wp.tile_store(trial_in_hopper, count, offset=t)
+        wp.tile_store(trial_vmax, vmax, offset=t)
+        wp.tile_store(trial_vymax, vymax, offset=t)
+
+    return SimpleNamespace(finalize_step=finalize_step, reduce_trials=reduce_trials, update_trials=update_trials)
