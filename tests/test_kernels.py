@@ -73,3 +73,32 @@ def test_lagged_sweep_matches_jacobi_formula():
     off = np.diag(np.diag(A)) - A  # b * coupling matrix
     v_ref = (F + off @ v_prev) / np.diag(A)[:, None]
     np.testing.assert_allclose(v, v_ref, rtol=0, atol=1e-13)
+
+
+@pytest.mark.parametrize("n", [1, 300, 512])
+def test_per_trial_reduction_of_the_end_of_step_matches_numpy(n):
+    """reduce_trials: row sums and row maxima of (T, N) values, N below, between and
+    at multiples of the 256-thread tile (the tail tile loads zeros)."""
+    import warp as wp
+
+    from hopper.kernels.integrate import integrate_kernels
+
+    rng = np.random.default_rng(n)
+    T = 3
+    flags = (rng.random((T, n)) < 0.7).astype(np.float64)
+    metric = rng.exponential(size=(T, n)) * flags
+    vy = rng.exponential(size=(T, n)) * flags
+    metric[1] = 0.0  # a trial with nobody above the exit
+    outs = [wp.zeros(T, dtype=wp.float64, device="cpu") for _ in range(3)]
+    wp.launch_tiled(
+        integrate_kernels(wp.float64).reduce_trials,
+        dim=[T],
+        inputs=[wp.array(a, dtype=wp.float64, device="cpu") for a in (flags, metric, vy)] + [n],
+        outputs=outs,
+        block_dim=256,
+        device="cpu",
+    )
+    count, vmax, vymax = (o.numpy() for o in outs)
+    np.testing.assert_array_equal(count, flags.sum(axis=1))
+    np.testing.assert_array_equal(vmax, metric.max(axis=1))
+    np.testing.assert_array_equal(vymax, vy.max(axis=1))
