@@ -33,6 +33,11 @@ from hopper.kernels.forces import force_functions
 
 REDUCE_TILE = 256
 """Threads per trial in the per-trial reductions (one tile block per trial)."""
+STAGE_LAUNCH_BOUNDS = None
+"""CUDA __launch_bounds__ of the lagged RK stage kernel, (threads, min blocks per
+SM), or None to let the compiler choose (68 registers a thread for float64, 3
+blocks of 256 per SM).  A register cap changes only speed, never the arithmetic:
+BENCHMARKS.md has the measured variants."""
 
 
 @functools.cache
@@ -170,7 +175,7 @@ def solve_kernels(scalar):
             return 1
         return 0
 
-    @wp.kernel
+    @wp.kernel(launch_bounds=STAGE_LAUNCH_BOUNDS)
     def lagged_stage(
         m: Model,
         x_in: wp.array(dtype=vec2),  # stage positions [<R>], (P,)

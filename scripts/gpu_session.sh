@@ -8,8 +8,11 @@
 #   bash scripts/gpu_session.sh campaigns   start the first session's campaigns in the background (setsid)
 #   bash scripts/gpu_session.sh campaigns2  the second session's: finish archive/in_progress, N = 200 at g = 3e-3
 #   bash scripts/gpu_session.sh base        bench speed of the carried baseline wheel (.whlbase) at 1024 x 800
+#   bash scripts/gpu_session.sh variant DIR the same for the wheel in DIR (a build with one constant changed)
 #   bash scripts/gpu_session.sh campaigns3  the third's: the 800-particle grid again (from its checkpoints),
 #                                           200 particles at g = 1e-3 with the implicit method (dt 10)
+#   bash scripts/gpu_session.sh campaigns5  the fifth's: the 200-particle g-sweep completed (3e-4, 1e-4, 3e-3),
+#                                           800 particles at g = 1e-3 (implicit dt 10, 60 trials per w/d)
 #   bash scripts/gpu_session.sh more NAME W G DT  one more implicit 200-particle sweep (100 trials per w/d)
 #   bash scripts/gpu_session.sh wait S      wait up to S seconds (less if all campaigns end), then snapshot
 #   bash scripts/gpu_session.sh snapshot    everything so far -> $OUT/session.tgz.NN (<= 15 MB parts)
@@ -67,9 +70,15 @@ campaigns2)
   ;;
 base)
   # the previous commit's wheel, benchmarked in the same sitting as suite's bench_core
-  python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/sitebase .whlbase/*.whl
-  (cd /tmp && PYTHONPATH=/tmp/sitebase:/tmp/warp-site timeout "${2:-120}" /tmp/sitebase/bin/hopper bench speed --device cuda \
-     --particles 800 --trials 1024 --solvers lagged,exact --steps 200 --out "$CAMP/bench_base") 2>&1 | tail -n 12 | tee "$CAMP/bench_base.log"
+  bash "$SELF" variant .whlbase "${2:-120}" lagged,exact
+  ;;
+variant)
+  # variant DIR [SECONDS [SOLVERS]]: bench speed (1024 x 800, lagged unless SOLVERS) of the wheel in DIR,
+  # e.g. a build of this tree with one constant changed (its kernels in .wcache too)
+  name=$(basename "$2")
+  python3 -m pip install -q --no-index --no-deps --no-compile --target "/tmp/site$name" "$2"/*.whl
+  (cd /tmp && PYTHONPATH="/tmp/site$name:/tmp/warp-site" timeout "${3:-120}" "/tmp/site$name/bin/hopper" bench speed --device cuda \
+     --particles 800 --trials 1024 --solvers "${4:-lagged}" --steps 200 --out "$CAMP/bench$name") 2>&1 | tail -n 12 | tee "$CAMP/bench$name.log"
   ;;
 campaigns3)
   # the third session's plan (docs/gpu.md): the 800-particle g = 1e-2 grid from
@@ -81,6 +90,18 @@ campaigns3)
     $HOP sweep --device cuda --solver lagged --resume --w-over-d 1.25,1.4,1.6,1.8,2.0,2.2,2.4 --g 1e-2 --trials 100 --seed 2028 --out $CAMP/paper_g1e-2.h5
   " > "$CAMP/queue2.log" 2>&1 < /dev/null &
   bash "$SELF" more N200_g1e-3_implicit 1.8,2.0,2.2,2.4,2.6,2.8,3.0 1e-3 10
+  ;;
+campaigns5)
+  # the fifth session's plan (docs/gpu.md): the 200-particle g-sweep completed
+  # (g = 3e-4 from archive/in_progress, 1e-4, 3e-3; implicit at g.dt <= 1e-2) and
+  # the 800-particle grid at g = 1e-3 (implicit dt 10, 60 trials per w/d)
+  cp -r "$ROOT/archive/in_progress/N200_g3e-4_implicit.h5" "$ROOT/archive/in_progress/N200_g3e-4_implicit.h5.shards" "$CAMP/"
+  (cd "$CAMP" && setsid nohup bash -c "
+    $HOP sweep --device cuda --integrator implicit --dt 10 --resume --w-over-d 1.8,2.0,2.2,2.4,2.6,2.8,3.0 --g 1e-3 --trials 60 --seed 2050 --out $CAMP/gpu_N800_g1e-3_implicit.h5
+  " > "$CAMP/queue_N800.log" 2>&1 < /dev/null &)
+  bash "$SELF" more N200_g3e-4_implicit 2.2,2.4,2.6,2.8,3.0,3.2,3.4 3e-4 25
+  bash "$SELF" more N200_g1e-4_implicit 2.0,2.2,2.4,2.6,2.8,3.0,3.2,3.4 1e-4 50
+  bash "$SELF" more N200_g3e-3_implicit 1.4,1.6,1.8,2.0,2.2,2.4,2.6 3e-3 3
   ;;
 more)
   # more NAME W_OVER_D G DT: 200 particles, implicit, 100 trials per w/d, seed from NAME

@@ -69,6 +69,16 @@ def pile(rng, n):
     return x, r
 
 
+def dense_batch(cfg, n_trials, n_particles=800):
+    """A batch of the bench's dense piles (hopper.bench.dense_pile), settling phase only."""
+    from hopper.bench import dense_pile, scaled_scene
+    cfg = scaled_scene(cfg, n_particles)
+    cfg = replace(cfg, protocol=replace(cfg.protocol, settle_speed=1e-300, clog_speed=1.0))
+    piles = [dense_pile(cfg, k) for k in range(n_trials)]
+    return Simulation(cfg, [TrialSpec(cfg.scene.w_over_d, cfg.physics.g, k) for k in range(n_trials)], "cuda",
+                      initial=(np.stack([p for p, _ in piles]), np.stack([r for _, r in piles])))
+
+
 @section("cpu_vs_cuda_forces_and_velocity")
 def _():
     rng = np.random.default_rng(1)
@@ -178,13 +188,7 @@ def _():
     wp.synchronize()
     copy_gbs = 20 * 2 * n * 8 / (time.perf_counter() - t0) / 1e9
     base = preset("paper")
-    cfg = replace(base, numerics=replace(base.numerics, solver="lagged"))
-    from hopper.bench import dense_pile, scaled_scene
-    cfg = scaled_scene(cfg, 800)
-    cfg = replace(cfg, protocol=replace(cfg.protocol, settle_speed=1e-300, clog_speed=1.0))
-    piles = [dense_pile(cfg, k) for k in range(1024)]
-    sim = Simulation(cfg, [TrialSpec(cfg.scene.w_over_d, cfg.physics.g, k) for k in range(1024)], "cuda",
-                     initial=(np.stack([p for p, _ in piles]), np.stack([r for _, r in piles])))
+    sim = dense_batch(replace(base, numerics=replace(base.numerics, solver="lagged")), 1024)
     sim.run(max_steps=20)
     with wp.ScopedDevice("cuda"):
         with wp.ScopedTimer("step", print=False, cuda_filter=wp.TIMING_KERNEL, synchronize=True) as timer:
@@ -196,6 +200,49 @@ def _():
     return {"copy_GB_per_s": copy_gbs, "particles": 1024 * 800,
             "kernel_ms_per_step": {k: sum(v) / 10 for k, v in per_kernel.items()},
             "launches_per_step": len(timer.timing_results) / 10}
+
+
+@section("chunk_profile")
+def _():
+    """Where a lagged RK4 step's time goes at 1024 x 800 besides the kernels: the
+    list rebuild of each chunk, the graph replay alone, and run() with its chunks
+    (rebuild, snapshot, host checks), for two Verlet skins (results do not depend
+    on the skin: sums are over sorted lists and extra entries add exact zeros)."""
+    base = preset("paper")
+    out = {}
+    for skin in (0.5, 1.0):
+        cfg = replace(base, numerics=replace(base.numerics, solver="lagged", skin=skin))
+        sim = dense_batch(cfg, 1024)
+        sim.run(max_steps=40)
+        with wp.ScopedDevice("cuda"):
+            wp.synchronize()
+            t0 = time.perf_counter()
+            for _ in range(10):
+                sim.rebuild_lists()
+            wp.synchronize()
+            rebuild = (time.perf_counter() - t0) / 10
+            t0 = time.perf_counter()
+            for _ in range(100):
+                sim.launch_step()
+            wp.synchronize()
+            graph_step = (time.perf_counter() - t0) / 100
+        calls = [0]
+        orig = sim.rebuild_lists
+
+        def counted():
+            calls[0] += 1
+            orig()
+
+        sim.rebuild_lists = counted
+        t0 = time.perf_counter()
+        sim.run(max_steps=400)
+        run_step = (time.perf_counter() - t0) / 400
+        out[f"skin {skin}"] = {
+            "rebuild_ms": 1e3 * rebuild, "graph_step_ms": 1e3 * graph_step, "run_step_ms": 1e3 * run_step,
+            "chunks_in_400_steps": calls[0], "mean_list_length": float(sim.nbr_count.numpy().mean()),
+            "graph_particle_steps_per_s": 1024 * 800 / graph_step, "run_particle_steps_per_s": 1024 * 800 / run_step,
+        }
+    return out
 
 
 @section("bench_implicit_and_float32")
