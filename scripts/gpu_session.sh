@@ -32,7 +32,7 @@ HOP=${HOP:-/tmp/site/bin/hopper}
 case "${1:-}" in
 setup)
   set -e
-  bash .warp3/install.sh
+  bash .warp4/install.sh
   python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/site .whl/*.whl
   mkdir -p /tmp/wcache && { [ -d .wcache ] && cp -r .wcache/. /tmp/wcache/ || true; }
   cat > /tmp/hopper-env.sh <<EOF
