@@ -45,6 +45,10 @@ from hopper.scene import HopperGeometry, initial_state
 wp.config.log_level = wp.LOG_WARNING  # no banner or module-load lines on the CLI
 
 MAX_CHUNK_STEPS = 400
+CHUNK_REACH = 0.2
+"""A chunk is sized so that the fastest particle of the last chunk would cover
+this fraction of the skin in it: a list goes stale at skin/2, and a stale chunk
+is rolled back and redone 4x shorter."""
 """Most steps between two neighbour-list rebuilds."""
 
 
@@ -560,7 +564,7 @@ class Simulation:
                     # flagged its trial unstable; the others go on one step a chunk
                     chunk = 1
                 else:
-                    reach = 0.2 * self.config.numerics.skin / max(vmax * dt, 1e-300)
+                    reach = CHUNK_REACH * self.config.numerics.skin / max(vmax * dt, 1e-300)
                     chunk = int(max(1, min(MAX_CHUNK_STEPS, reach, 2 * chunk)))
                 if progress is not None:
                     progress(st.trial_status.numpy(), st.trial_remaining.numpy())

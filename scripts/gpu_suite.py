@@ -206,11 +206,15 @@ def _():
 def _():
     """Where a lagged RK4 step's time goes at 1024 x 800 besides the kernels: the
     list rebuild of each chunk, the graph replay alone, and run() with its chunks
-    (rebuild, snapshot, host checks), for two Verlet skins (results do not depend
-    on the skin: sums are over sorted lists and extra entries add exact zeros)."""
+    (rebuild, snapshot, host checks), for two Verlet skins and two chunk reaches
+    (hopper.engine.CHUNK_REACH).  Results depend on neither: sums run over sorted
+    lists, extra entries add exact zeros, and a stale chunk is redone."""
+    import hopper.engine as engine
+
     base = preset("paper")
     out = {}
-    for skin in (0.5, 1.0):
+    for skin, reach in ((0.5, 0.2), (0.5, 0.4), (1.0, 0.2), (1.0, 0.4)):
+        engine.CHUNK_REACH = reach
         cfg = replace(base, numerics=replace(base.numerics, solver="lagged", skin=skin))
         sim = dense_batch(cfg, 1024)
         sim.run(max_steps=40)
@@ -226,22 +230,27 @@ def _():
                 sim.launch_step()
             wp.synchronize()
             graph_step = (time.perf_counter() - t0) / 100
-        calls = [0]
-        orig = sim.rebuild_lists
+        calls = {"rebuild": 0, "restore": 0}
+        rebuild_lists, restore = sim.rebuild_lists, sim.state.restore
 
-        def counted():
-            calls[0] += 1
-            orig()
+        def counted(fn, key):
+            def wrapped(*a):
+                calls[key] += 1
+                return fn(*a)
+            return wrapped
 
-        sim.rebuild_lists = counted
+        sim.rebuild_lists = counted(rebuild_lists, "rebuild")
+        sim.state.restore = counted(restore, "restore")
         t0 = time.perf_counter()
         sim.run(max_steps=400)
         run_step = (time.perf_counter() - t0) / 400
-        out[f"skin {skin}"] = {
+        out[f"skin {skin} reach {reach}"] = {
             "rebuild_ms": 1e3 * rebuild, "graph_step_ms": 1e3 * graph_step, "run_step_ms": 1e3 * run_step,
-            "chunks_in_400_steps": calls[0], "mean_list_length": float(sim.nbr_count.numpy().mean()),
+            "chunks_in_400_steps": calls["rebuild"], "rolled_back": calls["restore"],
+            "mean_list_length": float(sim.nbr_count.numpy().mean()),
             "graph_particle_steps_per_s": 1024 * 800 / graph_step, "run_particle_steps_per_s": 1024 * 800 / run_step,
         }
+    engine.CHUNK_REACH = 0.2
     return out
 
 
