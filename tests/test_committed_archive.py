@@ -31,7 +31,8 @@ def test_figures_and_tables_regenerate_from_the_committed_archive(tmp_path):
     assert members == {
         "half_width-10.0_n_particles-100": ["cpu_N100_g002_g005.h5", "cpu_N100_narrow_exit.h5"],
         "half_width-30.0_n_particles-100": ["cpu_N100_X30_g1e-2.h5", "cpu_N100_X30_g1e-3_implicit.h5",
-                                            "cpu_N100_X30_g1e-4_implicit.h5", "cpu_N100_X30_g3e-4_implicit.h5"],
+                                            "cpu_N100_X30_g1e-4_implicit.h5", "cpu_N100_X30_g3e-3_implicit.h5",
+                                            "cpu_N100_X30_g3e-4_implicit.h5"],
         "half_width-30.0_n_particles-200": ["gpu_N200_g1e-2.h5", "gpu_N200_g1e-3_implicit.h5"],
         "half_width-30.0_n_particles-800": ["gpu_N800_g1e-2.h5"],
     }
