@@ -279,13 +279,13 @@ class Simulation:
         # hash grid sized to the scene so that one trial rarely wraps onto itself
         extent = np.ptp(st.x.numpy(), axis=0) + 2 * self.cell + 20.0
         dims = [min(256, 1 << max(2, int(math.ceil(math.log2(e / self.cell + 1))))) for e in extent]
-        self.grid = wp.HashGrid(dims[0], dims[1], 3 * T, device=dev)
+        self.grid = wp.HashGrid(dims[0], dims[1], 3 * T + 1, device=dev)  # + 1: removed particles' plane
 
     # -- neighbour lists ------------------------------------------------------------
     def rebuild_lists(self) -> None:
         st = self.state
         while True:
-            wp.launch(self.k_nbr.lift_points, dim=st.P, inputs=[st.x, st.trial_slot, self.cell, self.points])
+            wp.launch(self.k_nbr.lift_points, dim=st.P, inputs=[st.x, st.alive, st.trial_slot, st.T, self.cell, self.points])
             self.grid.build(self.points, self.cell)
             self.overflow.zero_()
             wp.launch(

@@ -43,6 +43,13 @@ CHATTER_FLOOR = 1e-3
 """Reversals count only at step speeds above this many g: below it rounding noise
 alternates harmlessly (a stable Euler step with 1 < lambda dt < 2 keeps it so)."""
 
+PARKED_DEPTH = 1.0e6
+"""A removed particle is moved this far [<R>] straight down, beyond any list
+cutoff, so that it touches and couples to no particle still computed.  The
+removed keep their relative places (no pile-up at one point: a new simulation
+started from a state's positions sees a sparse column far below, removed in
+its first step, as before)."""
+
 CLOG_SPEED = 0
 """Clog test on |v| (paper)."""
 CLOG_VY = 1
@@ -187,6 +194,10 @@ def integrate_kernels(scalar):
         part_vymax[i] = vy
         if p[1] < removal_y:
             alive[i] = 0
+            # parked out of everyone's reach: the force loops then need no alive
+            # test of their neighbours (one dependent load less per pair; lists
+            # built before it left still hold it until the next rebuild)
+            x[i] = vec2(p[0], p[1] - scalar(PARKED_DEPTH))
         max_into(chunk_vmax, 0, speed)
         d = p - x_ref[i]
         if wp.dot(d, d) > skin_half * skin_half:

@@ -2,7 +2,9 @@
 
 Trials of a batch share one `wp.HashGrid`: trial k's particles are lifted to the
 plane z = (3k + 1.5) h, h the cell size, so that a query (radius <= h) never
-reaches another trial's cells.  Each list is sorted by particle index, so force
+reaches another trial's cells; particles that left the computation go to the
+plane z = (3T + 0.5) h, T the batch size, which no query reaches (the grid has
+3T + 1 planes).  Each list is sorted by particle index, so force
 sums run in an order that does not depend on the hash grid, the batch size or
 when the list was rebuilt: results are bit-identical across batch sizes.
 """
@@ -24,13 +26,20 @@ def neighbor_kernels(scalar):
     @wp.kernel
     def lift_points(
         x: wp.array(dtype=vec2),  # positions [<R>], (P,)
+        alive: wp.array(dtype=wp.int32),  # 1 while the particle is computed, (P,)
         trial_slot: wp.array(dtype=wp.int32),  # index of the particle's trial in the batch, (P,)
+        n_trials: int,  # T, the batch size
         cell: float,  # hash-grid cell size [<R>]
         points: wp.array(dtype=wp.vec3),  # out: lifted points, (P,) float32
     ):
         i = wp.tid()
         p = x[i]
-        points[i] = wp.vec3(float(p[0]), float(p[1]), (float(trial_slot[i]) * 3.0 + 1.5) * cell)
+        plane = float(trial_slot[i]) * 3.0 + 1.5
+        if alive[i] == 0:
+            # removed particles (parked far below, finalize_step) would otherwise
+            # fill the cells that the wrapped coordinates of the pile map to
+            plane = float(n_trials) * 3.0 + 0.5
+        points[i] = wp.vec3(float(p[0]), float(p[1]), plane * cell)
 
     @wp.kernel
     def build_lists(

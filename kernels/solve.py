@@ -54,7 +54,6 @@ def solve_kernels(scalar):
         x: wp.array(dtype=vec2),
         v_nbr: wp.array(dtype=vec2),
         radius: wp.array(dtype=scalar),
-        alive: wp.array(dtype=wp.int32),
         nbr: wp.array2d(dtype=wp.int32),
         nbr_count: wp.array(dtype=wp.int32),
         g: scalar,
@@ -63,7 +62,9 @@ def solve_kernels(scalar):
         m: Model,
     ):
         """Velocity-independent force F_i, diagonal c R_i^2 + b n_i and b sum_j v_j
-        over the coupled neighbours j of particle i."""
+        over the coupled neighbours j of particle i.  A listed neighbour that has
+        left since the list was built is parked out of reach (finalize_step) and
+        adds exact zeros, so no alive test is needed (measured: BENCHMARKS.md)."""
         xi = x[i]
         ri = radius[i]
         force = body_force(ri, g, m) + wall_force(xi, ri, exit_half, floor_on, m)
@@ -71,13 +72,12 @@ def solve_kernels(scalar):
         vsum = vec2(scalar(0.0), scalar(0.0))
         for k in range(nbr_count[i]):
             j = nbr[i, k]
-            if alive[j] != 0:
-                xj = x[j]
-                rj = radius[j]
-                force += contact_force(xi, xj, ri, rj, m.F0)
-                if coupled(xi, xj, ri, rj, m) != 0:
-                    diag += m.b
-                    vsum += m.b * v_nbr[j]
+            xj = x[j]
+            rj = radius[j]
+            force += contact_force(xi, xj, ri, rj, m.F0)
+            if coupled(xi, xj, ri, rj, m) != 0:
+                diag += m.b
+                vsum += m.b * v_nbr[j]
         return force, diag, vsum
 
     @wp.func
@@ -86,7 +86,6 @@ def solve_kernels(scalar):
         x: wp.array(dtype=vec2),
         u: wp.array(dtype=vec2),
         radius: wp.array(dtype=scalar),
-        alive: wp.array(dtype=wp.int32),
         nbr: wp.array2d(dtype=wp.int32),
         nbr_count: wp.array(dtype=wp.int32),
         g: scalar,
@@ -108,15 +107,14 @@ def solve_kernels(scalar):
         usum = vec2(scalar(0.0), scalar(0.0))
         for k in range(nbr_count[i]):
             j = nbr[i, k]
-            if alive[j] != 0:
-                xj = x[j]
-                rj = radius[j]
-                uj = u[j]
-                force += contact_force(xi, xj, ri, rj, m.F0)
-                ku += contact_stiffness(xi, xj, ri, rj, ui - uj, m)
-                if coupled(xi, xj, ri, rj, m) != 0:
-                    diag += m.b
-                    usum += m.b * uj
+            xj = x[j]
+            rj = radius[j]
+            uj = u[j]
+            force += contact_force(xi, xj, ri, rj, m.F0)
+            ku += contact_stiffness(xi, xj, ri, rj, ui - uj, m)
+            if coupled(xi, xj, ri, rj, m) != 0:
+                diag += m.b
+                usum += m.b * uj
         return force, diag, diag * ui - usum + dt * ku
 
     @wp.func
@@ -205,7 +203,7 @@ def solve_kernels(scalar):
             x_out[i] = x0[i]
             return
         t = trial_slot[i]
-        force, diag, vsum = gather(i, x_in, v_nbr, radius, alive, nbr, nbr_count, trial_g[t], trial_exit_half[t], trial_floor[t], m)
+        force, diag, vsum = gather(i, x_in, v_nbr, radius, nbr, nbr_count, trial_g[t], trial_exit_half[t], trial_floor[t], m)
         v = (force + vsum) / diag
         v_out[i] = v
         advance(i, v, x0, ksum, x_out, dt, a_next, b_stage, first, last)
@@ -237,7 +235,7 @@ def solve_kernels(scalar):
             start_cg_row(i, zero, scalar(1.0), zero, zero, v, diag, res, direction, res2, force2)
             return
         t = trial_slot[i]
-        force, d, vsum = gather(i, x_in, v_prev, radius, alive, nbr, nbr_count, trial_g[t], trial_exit_half[t], trial_floor[t], m)
+        force, d, vsum = gather(i, x_in, v_prev, radius, nbr, nbr_count, trial_g[t], trial_exit_half[t], trial_floor[t], m)
         vi = v_prev[i]
         start_cg_row(i, vi, d, force - (d * vi - vsum), force, v, diag, res, direction, res2, force2)
 
@@ -265,9 +263,8 @@ def solve_kernels(scalar):
         s = vec2(scalar(0.0), scalar(0.0))
         for k in range(nbr_count[i]):
             j = nbr[i, k]
-            if alive[j] != 0:
-                if coupled(xi, x_in[j], ri, radius[j], m) != 0:
-                    s += direction[j]
+            if coupled(xi, x_in[j], ri, radius[j], m) != 0:
+                s += direction[j]
         pi = direction[i]
         ap = diag[i] * pi - m.b * s
         a_dir[i] = ap
@@ -392,7 +389,7 @@ def solve_kernels(scalar):
             return
         t = trial_slot[i]
         # M is linear: M (dt v) = dt (M v)
-        force, d, mv = implicit_terms(i, x, v_guess, radius, alive, nbr, nbr_count, trial_g[t], trial_exit_half[t], trial_floor[t], dt, m)
+        force, d, mv = implicit_terms(i, x, v_guess, radius, nbr, nbr_count, trial_g[t], trial_exit_half[t], trial_floor[t], dt, m)
         start_cg_row(i, dt * v_guess[i], d, dt * (force - mv), dt * force, dx, diag, res, direction, res2, force2)
 
     @wp.kernel
@@ -418,7 +415,7 @@ def solve_kernels(scalar):
         if alive[i] == 0 or cg_active[t] == 0:
             p_a_p[i] = scalar(0.0)
             return
-        force, d, mp = implicit_terms(i, x, direction, radius, alive, nbr, nbr_count, trial_g[t], trial_exit_half[t], trial_floor[t], dt, m)
+        force, d, mp = implicit_terms(i, x, direction, radius, nbr, nbr_count, trial_g[t], trial_exit_half[t], trial_floor[t], dt, m)
         a_dir[i] = mp
         p_a_p[i] = wp.dot(direction[i], mp)
 
