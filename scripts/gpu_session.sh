@@ -78,7 +78,7 @@ variant)
   name=$(basename "$2")
   python3 -m pip install -q --no-index --no-deps --no-compile --target "/tmp/site$name" "$2"/*.whl
   (cd /tmp && PYTHONPATH="/tmp/site$name:/tmp/warp-site" timeout "${3:-120}" "/tmp/site$name/bin/hopper" bench speed --device cuda \
-     --particles 800 --trials 1024 --solvers "${4:-lagged}" --steps 200 --out "$CAMP/bench$name") 2>&1 | tail -n 12 | tee "$CAMP/bench$name.log"
+     --particles 800 --trials 1024 --solvers "${4:-lagged}" --steps 200 --out "$CAMP/bench${name}_$SECONDS") 2>&1 | tail -n 12 | tee "$CAMP/bench${name}_$SECONDS.log"
   ;;
 campaigns3)
   # the third session's plan (docs/gpu.md): the 800-particle g = 1e-2 grid from
