@@ -1,0 +1,33 @@
+#!/usr/bin/env bash
+# Build a wheel of a commit, optionally with one edit, and compile its CUDA kernels
+# into .wcache, for an A/B on the GPU machine in one sitting (docs/gpu.md):
+#
+#   bash scripts/build_variant.sh NAME REV [FILE SED_EXPRESSION]
+#   e.g. bash scripts/build_variant.sh lb4 HEAD kernels/solve.py \
+#          's/^STAGE_LAUNCH_BOUNDS = None/STAGE_LAUNCH_BOUNDS = (256, 4)/'
+#        bash scripts/build_variant.sh pre 47311e7
+#
+# writes .whlv/NAME/hopper-*.whl (git-excluded); on the GPU machine
+# `bash scripts/gpu_session.sh variant .whlv/NAME` benchmarks it.  PYTHON (default
+# python3) must have warp-lang.
+set -euo pipefail
+name=$1 rev=$2 file=${3:--} expr=${4:-}
+py=${PYTHON:-python3}
+root=$(git rev-parse --show-toplevel)
+cd "$root"
+tree="$(mktemp -d)/tree"
+git worktree add -q --detach "$tree" "$rev"
+trap 'git worktree remove --force "$tree"' EXIT
+if [ "$file" != "-" ]; then
+  sed -i "$expr" "$tree/$file"
+  if git -C "$tree" diff --quiet; then
+    echo "build_variant: '$expr' changed nothing in $file" >&2
+    exit 2
+  fi
+fi
+rm -rf ".whlv/$name"
+"$py" -m pip wheel -q --no-deps -w ".whlv/$name" "$tree"
+site=$(mktemp -d)
+"$py" -m pip install -q --no-deps --target "$site" ".whlv/$name"/*.whl
+(cd /tmp && PYTHONPATH="$site" WARP_CACHE_PATH="$root/.wcache" "$py" "$root/scripts/aot_cuda.py" > /dev/null)
+echo ".whlv/$name ($(git -C "$tree" rev-parse --short HEAD)$([ "$file" != "-" ] && echo ", $file edited"))"
