@@ -2,9 +2,11 @@
 
 import numpy as np
 import pytest
+import warp as wp
 
 import numpy_reference as ref
 from helpers_sim import config, constructed, random_pile
+from hopper.kernels.integrate import FLOWING
 
 
 def _reference(cfg, x, r, w_over_d, g, floor=True):
@@ -102,3 +104,27 @@ def test_per_trial_reduction_of_the_end_of_step_matches_numpy(n):
     np.testing.assert_array_equal(count, flags.sum(axis=1))
     np.testing.assert_array_equal(vmax, metric.max(axis=1))
     np.testing.assert_array_equal(vymax, vy.max(axis=1))
+
+
+def test_a_particle_removed_since_the_list_was_built_adds_nothing():
+    """Removed particles are parked far below (finalize_step), so the force loops
+    need no alive test: a neighbour that left after the list was built must
+    neither push nor couple.  A (below the removal line) overlaps B; after A's
+    removal, B's next step with the same list is free fall at the terminal speed
+    rho g R^2 / (c R^2) = g."""
+    g = 0.01
+    cfg = config(3, solver="lagged")
+    removal = cfg.protocol.removal_y
+    # A and B below the exit, C in the hopper far from both (the trial runs on)
+    x = np.array([[0.0, removal - 0.5], [0.3, removal + 1.2], [8.0, 8.0]])
+    sim = constructed(cfg, x, np.array([1.0, 1.0, 1.0]), w_over_d=3.0, g=g)
+    sim.state.trial_status.assign(np.array([FLOWING], np.int32))  # open: no settling floor
+    sim.state.trial_floor.assign(np.array([0], np.int32))
+    sim.run(max_steps=1)  # builds the lists (B lists A), removes A
+    assert list(sim.state.alive.numpy()) == [0, 1, 1]
+    parked = sim.state.x.numpy()[0]
+    assert parked[1] < removal - 0.9e6 and abs(parked[0]) < 1.0
+    assert 0 in sim.nbr[1].numpy()[: sim.nbr_count.numpy()[1]]  # the list still holds A
+    with wp.ScopedDevice(sim.device):
+        sim.step()  # no rebuild
+    np.testing.assert_allclose(sim.state.v_step.numpy()[1], [0.0, -g], rtol=0, atol=1e-15)
