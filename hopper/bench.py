@@ -52,18 +52,25 @@ def scaled_scene(config: SimConfig, n_particles: int) -> SimConfig:
     return replace(config, scene=replace(config.scene, n_particles=n_particles, half_width=X * math.sqrt(n_particles / 800)))
 
 
+def dense_batch(config: SimConfig, device: str, n_particles: int, n_trials: int) -> Simulation:
+    """A batch of n_trials dense piles (seeds 0 … n_trials - 1) of the scaled
+    scene, held in one phase: settling, so the clog test never runs (clog_speed 1
+    lets float32 validate)."""
+    cfg = scaled_scene(config, n_particles)
+    cfg = replace(cfg, protocol=replace(cfg.protocol, settle_speed=1e-300, clog_speed=1.0))
+    piles = [dense_pile(cfg, seed) for seed in range(n_trials)]
+    specs = [TrialSpec(cfg.scene.w_over_d, cfg.physics.g, seed) for seed in range(n_trials)]
+    return Simulation(cfg, specs, device, initial=(np.stack([p for p, _ in piles]), np.stack([r for _, r in piles])))
+
+
 def speed_point(
     config: SimConfig, device: str, n_particles: int, n_trials: int, steps: int, warmup: int = 20, before_timing=None
 ) -> dict:
     """Time `steps` steps of `n_trials` trials of `n_particles` particles.
     before_timing(): called after the warm-up (e.g. a barrier across workers)."""
-    cfg = scaled_scene(config, n_particles)
-    # stay in one phase (settling, so the clog test never runs: clog_speed 1 lets float32 validate)
-    cfg = replace(cfg, protocol=replace(cfg.protocol, settle_speed=1e-300, clog_speed=1.0))
-    piles = [dense_pile(cfg, seed) for seed in range(n_trials)]
-    specs = [TrialSpec(cfg.scene.w_over_d, cfg.physics.g, seed) for seed in range(n_trials)]
     t0 = time.perf_counter()
-    sim = Simulation(cfg, specs, device, initial=(np.stack([p for p, _ in piles]), np.stack([r for _, r in piles])))
+    sim = dense_batch(config, device, n_particles, n_trials)
+    cfg = sim.config
     sim.run(max_steps=warmup)
     t_setup = time.perf_counter() - t0
     if before_timing is not None:

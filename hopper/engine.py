@@ -45,11 +45,11 @@ from hopper.scene import HopperGeometry, initial_state
 wp.config.log_level = wp.LOG_WARNING  # no banner or module-load lines on the CLI
 
 MAX_CHUNK_STEPS = 400
+"""Most steps between two neighbour-list rebuilds."""
 CHUNK_REACH = 0.2
 """A chunk is sized so that the fastest particle of the last chunk would cover
 this fraction of the skin in it: a list goes stale at skin/2, and a stale chunk
 is rolled back and redone 4x shorter."""
-"""Most steps between two neighbour-list rebuilds."""
 
 
 @dataclass(frozen=True)

@@ -35,8 +35,8 @@ REDUCE_TILE = 256
 """Threads per trial in the per-trial reductions (one tile block per trial)."""
 STAGE_LAUNCH_BOUNDS = None
 """CUDA __launch_bounds__ of the lagged RK stage kernel, (threads, min blocks per
-SM), or None to let the compiler choose (68 registers a thread for float64, 3
-blocks of 256 per SM).  A register cap changes only speed, never the arithmetic:
+SM), or None to let the compiler choose (72 registers a thread for float64, 3
+blocks of 256 per SM on sm_90).  A register cap changes only speed, never the arithmetic:
 BENCHMARKS.md has the measured variants."""
 
 

@@ -47,7 +47,7 @@ def section(name):
 
 import warp as wp  # noqa: E402
 
-from hopper.bench import speed_point, speed_suite, write_report  # noqa: E402
+from hopper.bench import dense_batch, speed_point, speed_suite, write_report  # noqa: E402
 from hopper.config import preset  # noqa: E402
 from hopper.engine import Simulation, TrialSpec  # noqa: E402
 
@@ -67,16 +67,6 @@ def pile(rng, n):
     r = np.clip(1.0 + 0.1 * rng.standard_normal(n), 0.7, 1.3)
     x = np.column_stack([rng.uniform(-8, 8, n), rng.uniform(-1.5, 14, n)])
     return x, r
-
-
-def dense_batch(cfg, n_trials, n_particles=800):
-    """A batch of the bench's dense piles (hopper.bench.dense_pile), settling phase only."""
-    from hopper.bench import dense_pile, scaled_scene
-    cfg = scaled_scene(cfg, n_particles)
-    cfg = replace(cfg, protocol=replace(cfg.protocol, settle_speed=1e-300, clog_speed=1.0))
-    piles = [dense_pile(cfg, k) for k in range(n_trials)]
-    return Simulation(cfg, [TrialSpec(cfg.scene.w_over_d, cfg.physics.g, k) for k in range(n_trials)], "cuda",
-                      initial=(np.stack([p for p, _ in piles]), np.stack([r for _, r in piles])))
 
 
 @section("cpu_vs_cuda_forces_and_velocity")
@@ -188,7 +178,7 @@ def _():
     wp.synchronize()
     copy_gbs = 20 * 2 * n * 8 / (time.perf_counter() - t0) / 1e9
     base = preset("paper")
-    sim = dense_batch(replace(base, numerics=replace(base.numerics, solver="lagged")), 1024)
+    sim = dense_batch(replace(base, numerics=replace(base.numerics, solver="lagged")), "cuda", 800, 1024)
     sim.run(max_steps=20)
     with wp.ScopedDevice("cuda"):
         with wp.ScopedTimer("step", print=False, cuda_filter=wp.TIMING_KERNEL, synchronize=True) as timer:
@@ -216,7 +206,7 @@ def _():
     for skin, reach in ((0.5, 0.2), (0.5, 0.4), (1.0, 0.2), (1.0, 0.4)):
         engine.CHUNK_REACH = reach
         cfg = replace(base, numerics=replace(base.numerics, solver="lagged", skin=skin))
-        sim = dense_batch(cfg, 1024)
+        sim = dense_batch(cfg, "cuda", 800, 1024)
         sim.run(max_steps=40)
         with wp.ScopedDevice("cuda"):
             wp.synchronize()
