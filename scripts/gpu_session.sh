@@ -11,7 +11,7 @@
 #   bash scripts/gpu_session.sh variant DIR the same for the wheel in DIR (a build with one constant changed)
 #   bash scripts/gpu_session.sh campaigns3  the third's: the 800-particle grid again (from its checkpoints),
 #                                           200 particles at g = 1e-3 with the implicit method (dt 10)
-#   bash scripts/gpu_session.sh campaigns5  the fifth's: the 200-particle g-sweep completed (3e-4, 1e-4, 3e-3),
+#   bash scripts/gpu_session.sh campaigns5  the fifth's: the 200-particle g-sweep completed (3e-4, 1e-4),
 #                                           800 particles at g = 1e-3 (implicit dt 10, 60 trials per w/d)
 #   bash scripts/gpu_session.sh more NAME W G DT  one more implicit 200-particle sweep (100 trials per w/d)
 #   bash scripts/gpu_session.sh wait S      wait up to S seconds (less if all campaigns end), then snapshot
@@ -101,7 +101,7 @@ campaigns5)
   " > "$CAMP/queue_N800.log" 2>&1 < /dev/null &)
   bash "$SELF" more N200_g3e-4_implicit 2.2,2.4,2.6,2.8,3.0,3.2,3.4 3e-4 25
   bash "$SELF" more N200_g1e-4_implicit 2.0,2.2,2.4,2.6,2.8,3.0,3.2,3.4 1e-4 50
-  bash "$SELF" more N200_g3e-3_implicit 1.4,1.6,1.8,2.0,2.2,2.4,2.6 3e-3 3
+  # (200 particles at g = 3e-3 runs on the development machine's CPU in session 6)
   ;;
 more)
   # more NAME W_OVER_D G DT: 200 particles, implicit, 100 trials per w/d, seed from NAME
