@@ -13,6 +13,7 @@
 #                                           200 particles at g = 1e-3 with the implicit method (dt 10)
 #   bash scripts/gpu_session.sh campaigns5  the fifth's: the 200-particle g-sweep completed (3e-4, 1e-4),
 #                                           800 particles at g = 1e-3 (implicit dt 10, 60 trials per w/d)
+#   bash scripts/gpu_session.sh sitting6 S  the sixth's: stage-variant A/B, kernel times, then campaigns5
 #   bash scripts/gpu_session.sh more NAME W G DT  one more implicit 200-particle sweep (100 trials per w/d)
 #   bash scripts/gpu_session.sh wait S      wait up to S seconds (less if all campaigns end), then snapshot
 #   bash scripts/gpu_session.sh snapshot    everything so far -> $OUT/session.tgz.NN (<= 15 MB parts)
@@ -102,6 +103,23 @@ campaigns5)
   bash "$SELF" more N200_g3e-4_implicit 2.2,2.4,2.6,2.8,3.0,3.2,3.4 3e-4 25
   bash "$SELF" more N200_g1e-4_implicit 2.0,2.2,2.4,2.6,2.8,3.0,3.2,3.4 1e-4 50
   # (200 particles at g = 3e-3 runs on the development machine's CPU in session 6)
+  ;;
+sitting6)
+  # sitting6 [SECONDS]: the sixth session's plan (docs/gpu.md), ending within SECONDS of its start:
+  # the A/B of the stage variants at 1024 x 800 (the HEAD wheel first and last), the per-kernel
+  # times and chunk profile, then campaigns5 until the end; bench.tgz in $OUT after each bench
+  limit=${2:-560}
+  bash "$SELF" setup || exit 1
+  for v in .whl .whlv/quad .whlbase .whlv/pre .whlv/lb4 .whlv/quadlb3 .whl; do
+    [ -d "$v" ] && bash "$SELF" variant "$v" 45
+    tar czf "$OUT/bench.tgz" -C /tmp camp
+  done
+  timeout 100 python3 scripts/gpu_suite.py "$CAMP/suite" --quick --only=bandwidth_probe,chunk_profile 2>&1 | tail -n 20
+  [ -d /tmp/sitequad ] && PYTHONPATH=/tmp/sitequad:/tmp/warp-site timeout 40 \
+    python3 scripts/gpu_suite.py "$CAMP/suite_quad" --quick --only=bandwidth_probe 2>&1 | tail -n 8
+  tar czf "$OUT/bench.tgz" -C /tmp camp
+  bash "$SELF" campaigns5
+  bash "$SELF" wait $((limit - SECONDS - 20))
   ;;
 more)
   # more NAME W_OVER_D G DT: 200 particles, implicit, 100 trials per w/d, seed from NAME
