@@ -79,7 +79,7 @@ variant)
   name=$(basename "$2")
   python3 -m pip install -q --no-index --no-deps --no-compile --target "/tmp/site$name" "$2"/*.whl
   (cd /tmp && PYTHONPATH="/tmp/site$name:/tmp/warp-site" timeout "${3:-120}" "/tmp/site$name/bin/hopper" bench speed --device cuda \
-     --particles 800 --trials 1024 --solvers "${4:-lagged}" --steps 200 --out "$CAMP/bench${name}_$SECONDS") 2>&1 | tail -n 12 | tee "$CAMP/bench${name}_$SECONDS.log"
+     --particles 800 --trials 1024 --solvers "${4:-lagged}" --steps "${STEPS:-200}" --out "$CAMP/bench${name}_$SECONDS") 2>&1 | tail -n 12 | tee "$CAMP/bench${name}_$SECONDS.log"
   ;;
 campaigns3)
   # the third session's plan (docs/gpu.md): the 800-particle g = 1e-2 grid from
@@ -110,8 +110,8 @@ sitting6)
   # times and chunk profile, then campaigns5 until the end; bench.tgz in $OUT after each bench
   limit=${2:-560}
   bash "$SELF" setup || exit 1
-  for v in .whl .whlv/quad .whlbase .whlv/pre .whlv/lb4 .whlv/quadlb3 .whl; do
-    [ -d "$v" ] && bash "$SELF" variant "$v" 45
+  for v in .whl .whlv/quad .whlbase .whlv/pre .whlv/lb4 .whlv/quadlb3 .whl .whlv/quad .whlv/lb4 .whlv/quadlb3 .whl; do
+    [ -d "$v" ] && STEPS=1000 bash "$SELF" variant "$v" 45
     tar czf "$OUT/bench.tgz" -C /tmp camp
   done
   timeout 100 python3 scripts/gpu_suite.py "$CAMP/suite" --quick --only=bandwidth_probe,chunk_profile 2>&1 | tail -n 20
