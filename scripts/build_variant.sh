@@ -3,6 +3,8 @@
 # into .wcache, for an A/B on the GPU machine in one sitting (docs/gpu.md):
 #
 #   bash scripts/build_variant.sh NAME REV [FILE SED_EXPRESSION]
+#   bash scripts/build_variant.sh NAME REV PATCH.patch [FILE SED_EXPRESSION]
+#        (a variant kept as a patch in scripts/variants/, optionally with one edit on top)
 #   e.g. bash scripts/build_variant.sh lb4 HEAD kernels/solve.py \
 #          's/^STAGE_LAUNCH_BOUNDS = None/STAGE_LAUNCH_BOUNDS = (256, 4)/'
 #        bash scripts/build_variant.sh pre 47311e7
@@ -11,13 +13,16 @@
 # `bash scripts/gpu_session.sh variant .whlv/NAME` benchmarks it.  PYTHON (default
 # python3) must have warp-lang.
 set -euo pipefail
-name=$1 rev=$2 file=${3:--} expr=${4:-}
+name=$1 rev=$2 patch=-
+if [ "${3:-}" != "${3%.patch}" ]; then patch=$3; shift; fi
+file=${3:--} expr=${4:-}
 py=${PYTHON:-python3}
 root=$(git rev-parse --show-toplevel)
 cd "$root"
 tree="$(mktemp -d)/tree"
 git worktree add -q --detach "$tree" "$rev"
 trap 'git worktree remove --force "$tree"' EXIT
+[ "$patch" != "-" ] && git -C "$tree" apply "$root/$patch"
 if [ "$file" != "-" ]; then
   sed -i "$expr" "$tree/$file"
   if git -C "$tree" diff --quiet; then
@@ -30,4 +35,4 @@ rm -rf ".whlv/$name"
 site=$(mktemp -d)
 "$py" -m pip install -q --no-deps --target "$site" ".whlv/$name"/*.whl
 (cd /tmp && PYTHONPATH="$site" WARP_CACHE_PATH="$root/.wcache" "$py" "$root/scripts/aot_cuda.py" > /dev/null)
-echo ".whlv/$name ($(git -C "$tree" rev-parse --short HEAD)$([ "$file" != "-" ] && echo ", $file edited"))"
+echo ".whlv/$name ($(git -C "$tree" rev-parse --short HEAD)$([ "$patch" != "-" ] && echo " + $patch")$([ "$file" != "-" ] && echo ", $file edited"))"
