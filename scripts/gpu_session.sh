@@ -11,8 +11,7 @@
 #   bash scripts/gpu_session.sh variant DIR the same for the wheel in DIR (a build with one constant changed)
 #   bash scripts/gpu_session.sh campaigns3  the third's: the 800-particle grid again (from its checkpoints),
 #                                           200 particles at g = 1e-3 with the implicit method (dt 10)
-#   bash scripts/gpu_session.sh campaigns5  the fifth's: the 200-particle g-sweep completed (3e-4, 1e-4),
-#                                           800 particles at g = 1e-3 (implicit dt 10, 60 trials per w/d)
+#   bash scripts/gpu_session.sh campaigns5  800 particles at g = 1e-3 and 3e-3 (implicit, 60 trials per w/d)
 #   bash scripts/gpu_session.sh sitting6 S  the sixth's: stage-variant A/B, kernel times, then campaigns5
 #   bash scripts/gpu_session.sh more NAME W G DT  one more implicit 200-particle sweep (100 trials per w/d)
 #   bash scripts/gpu_session.sh wait S      wait up to S seconds (less if all campaigns end), then snapshot
@@ -93,16 +92,18 @@ campaigns3)
   bash "$SELF" more N200_g1e-3_implicit 1.8,2.0,2.2,2.4,2.6,2.8,3.0 1e-3 10
   ;;
 campaigns5)
-  # the fifth session's plan (docs/gpu.md): the 200-particle g-sweep completed
-  # (g = 3e-4 from archive/in_progress, 1e-4, 3e-3; implicit at g.dt <= 1e-2) and
-  # the 800-particle grid at g = 1e-3 (implicit dt 10, 60 trials per w/d)
-  cp -r "$ROOT/archive/in_progress/N200_g3e-4_implicit.h5" "$ROOT/archive/in_progress/N200_g3e-4_implicit.h5.shards" "$CAMP/"
+  # the GPU's campaigns since session 6 (docs/gpu.md): the paper's scene (800 particles)
+  # at g = 1e-3 (implicit dt 10) and 3e-3 (implicit dt 3), 60 trials per w/d, both in
+  # one GPU at once; the 200-particle g-sweep runs on the development machine's CPU
+  # (3e-3 and 3e-4 done in session 6, 2 cores, < 1 h each)
   (cd "$CAMP" && setsid nohup bash -c "
     $HOP sweep --device cuda --integrator implicit --dt 10 --resume --w-over-d 1.8,2.0,2.2,2.4,2.6,2.8,3.0 --g 1e-3 --trials 60 --seed 2050 --out $CAMP/gpu_N800_g1e-3_implicit.h5
   " > "$CAMP/queue_N800.log" 2>&1 < /dev/null &)
-  bash "$SELF" more N200_g3e-4_implicit 2.2,2.4,2.6,2.8,3.0,3.2,3.4 3e-4 25
-  bash "$SELF" more N200_g1e-4_implicit 2.0,2.2,2.4,2.6,2.8,3.0,3.2,3.4 1e-4 50
-  # (200 particles at g = 3e-3 runs on the development machine's CPU in session 6)
+  (cd "$CAMP" && setsid nohup bash -c "
+    $HOP sweep --device cuda --integrator implicit --dt 3 --resume --w-over-d 1.6,1.8,2.0,2.2,2.4,2.6,2.8 --g 3e-3 --trials 60 --seed 2051 --out $CAMP/gpu_N800_g3e-3_implicit.h5
+  " > "$CAMP/queue_N800_g3e-3.log" 2>&1 < /dev/null &)
+  sleep 2
+  echo "started: $(pgrep -fc 'hopper sweep') sweeps"
   ;;
 sitting6)
   # sitting6 [SECONDS]: the sixth session's plan (docs/gpu.md), ending within SECONDS of its start:
