@@ -75,10 +75,10 @@ base)
 variant)
   # variant DIR [SECONDS [SOLVERS]]: bench speed (1024 x 800, lagged unless SOLVERS) of the wheel in DIR,
   # e.g. a build of this tree with one constant changed (its kernels in .wcache too)
-  name=$(basename "$2")
+  name=$(basename "$2") stamp=$(date +%H%M%S)  # each run its own files (a variant may run twice)
   python3 -m pip install -q --no-index --no-deps --no-compile --target "/tmp/site$name" "$2"/*.whl
   (cd /tmp && PYTHONPATH="/tmp/site$name:/tmp/warp-site" timeout "${3:-120}" "/tmp/site$name/bin/hopper" bench speed --device cuda \
-     --particles 800 --trials 1024 --solvers "${4:-lagged}" --steps "${STEPS:-200}" --out "$CAMP/bench${name}_$SECONDS") 2>&1 | tail -n 12 | tee "$CAMP/bench${name}_$SECONDS.log"
+     --particles 800 --trials 1024 --solvers "${4:-lagged}" --steps "${STEPS:-200}" --out "$CAMP/bench${name}_$stamp") 2>&1 | tail -n 12 | tee "$CAMP/bench${name}_$stamp.log"
   ;;
 campaigns3)
   # the third session's plan (docs/gpu.md): the 800-particle g = 1e-2 grid from
