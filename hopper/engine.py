@@ -450,22 +450,40 @@ class Simulation:
         """Advance every running trial by one step of dt."""
         st, S = self.state, self.scalar
         num, pr = self.config.numerics, self.config.protocol
-        if self.tableau.name == "implicit":
-            self._implicit_step()
-        else:
-            stage = self._exact_stage if num.solver == "exact" else self._lagged_stage
-            for s in range(self.tableau.stages):
-                stage(s)
         last = self.tableau.stages - 1
-        wp.launch(
-            self.k_int.finalize_step,
-            dim=st.P,
-            inputs=[self.xbuf[last % 2], self.vbuf[last % 2], self.ksum, st.radius, st.trial_slot, st.trial_status,
-                    st.trial_running, st.trial_time, st.trial_g, self.x_ref, S(num.dt), S(0.5 * num.skin),
-                    S(pr.removal_y), CLOG_VY if pr.clog_component == "vy" else CLOG_SPEED],
-            outputs=[st.x, st.v_last, st.v_step, st.reversals, st.reversal_speed, st.alive, st.exited, st.exit_time, self.part_vmax, self.part_vymax,
-                     self.part_in_hopper, self.trial_unstable, self.chunk_vmax, self.stale],
-        )  # fmt: skip
+        # finalize_step's arguments after its first three (the step's result)
+        commit_args = [st.radius, st.trial_slot, st.trial_status, st.trial_running, st.trial_time, st.trial_g, self.x_ref,
+                       S(num.dt), S(0.5 * num.skin), S(pr.removal_y), CLOG_VY if pr.clog_component == "vy" else CLOG_SPEED]
+        commit_outputs = [st.x, st.v_last, st.v_step, st.reversals, st.reversal_speed, st.alive, st.exited, st.exit_time,
+                          self.part_vmax, self.part_vymax, self.part_in_hopper, self.trial_unstable, self.chunk_vmax, self.stale]
+        if self.tableau.name != "implicit" and num.solver == "lagged":
+            # the last stage and the end of step fused into one kernel (one pass over the
+            # particles less; BENCHMARKS.md): stages 0 .. last-1 as usual, then that
+            for s in range(last):
+                self._lagged_stage(s)
+            x_in, v_in, _, _ = self._stage_buffers(last)
+            _, b_last, first, _ = self._stage_coefficients(last)
+            radius, trial_slot, trial_status, trial_running, trial_time, trial_g = commit_args[:6]
+            wp.launch(
+                self.k_int.lagged_last_stage,
+                dim=st.P,
+                inputs=[self.model, x_in, v_in, trial_slot, self.nbr, self.nbr_count, trial_running, st.trial_exit_half,
+                        st.trial_floor, self.ksum, b_last, first, radius, trial_status, trial_time, trial_g,
+                        *commit_args[6:]],
+                outputs=commit_outputs,
+            )  # fmt: skip
+        else:
+            if self.tableau.name == "implicit":
+                self._implicit_step()
+            else:
+                for s in range(self.tableau.stages):
+                    self._exact_stage(s)
+            wp.launch(
+                self.k_int.finalize_step,
+                dim=st.P,
+                inputs=[self.xbuf[last % 2], self.vbuf[last % 2], self.ksum, *commit_args],
+                outputs=commit_outputs,
+            )  # fmt: skip
         per_trial = (st.T, st.N)
         wp.launch_tiled(
             self.k_int.reduce_trials,

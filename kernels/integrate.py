@@ -16,7 +16,7 @@ import warp as wp
 wp.set_module_options({"enable_backward": False})
 
 from hopper.kernels.forces import force_functions
-from hopper.kernels.solve import REDUCE_TILE
+from hopper.kernels.solve import REDUCE_TILE, STAGE_LAUNCH_BOUNDS, solve_kernels
 
 # Trial status codes (trial_status array).
 SETTLING = 0
@@ -88,7 +88,9 @@ TABLEAUX = {
 
 @functools.cache
 def integrate_kernels(scalar):
-    vec2 = force_functions(scalar).vec2
+    ff = force_functions(scalar)
+    vec2, Model = ff.vec2, ff.Model
+    gather = solve_kernels(scalar).gather
 
     @wp.func
     def max_into(target: wp.array(dtype=scalar), k: int, value: scalar):
@@ -101,49 +103,47 @@ def integrate_kernels(scalar):
         if value > target[k]:
             wp.atomic_max(target, k, value)
 
-    @wp.kernel
-    def finalize_step(
-        x_new: wp.array(dtype=vec2),  # the step's result positions, (P,)
-        v_stage: wp.array(dtype=vec2),  # the last stage's velocities, (P,)
-        ksum: wp.array(dtype=vec2),  # sum_s b_s k_s: the step's mean velocity, (P,)
+    @wp.func
+    def commit_particle(
+        i: int,
+        t: int,
+        p: vec2,
+        ve: vec2,
+        vs: vec2,
         radius: wp.array(dtype=scalar),
-        trial_slot: wp.array(dtype=wp.int32),
         trial_status: wp.array(dtype=wp.int32),
-        trial_running: wp.array(dtype=wp.int32),
-        trial_time: wp.array(dtype=wp.float64),  # time since opening, before this step
-        trial_g: wp.array(dtype=scalar),
-        x_ref: wp.array(dtype=vec2),  # positions when the lists were built
+        trial_time: wp.array(dtype=wp.float64),
+        g: scalar,
+        x_ref: wp.array(dtype=vec2),
         dt: scalar,
-        skin_half: scalar,  # skin / 2: lists stale beyond this displacement [<R>]
+        skin_half: scalar,
         removal_y: scalar,
         clog_component: int,
-        x: wp.array(dtype=vec2),  # out: committed positions
-        v_last: wp.array(dtype=vec2),  # out: last stage velocity (lagged warm start)
-        v_step: wp.array(dtype=vec2),  # in/out: the step's mean velocity (in: the previous step's)
-        reversals: wp.array(dtype=wp.int32),  # in/out: consecutive reversals of v_step, (P,)
-        reversal_speed: wp.array(dtype=scalar),  # in/out: |v_step| at the first of them, (P,) [<R>/time]
-        alive: wp.array(dtype=wp.int32),  # in/out
-        exited: wp.array(dtype=wp.int32),  # in/out
-        exit_time: wp.array(dtype=wp.float64),  # in/out
-        part_vmax: wp.array(dtype=scalar),  # out: clog metric / g above the exit, else 0, (P,)
-        part_vymax: wp.array(dtype=scalar),  # out: |v_y| / g above the exit, else 0, (P,)
-        part_in_hopper: wp.array(dtype=scalar),  # out: 1 if not yet out, else 0, (P,)
-        trial_unstable: wp.array(dtype=wp.int32),  # out
-        chunk_vmax: wp.array(dtype=scalar),  # out: (1,) max speed over the chunk
-        stale: wp.array(dtype=wp.int32),  # out: (1,) some list went stale
+        x: wp.array(dtype=vec2),
+        v_last: wp.array(dtype=vec2),
+        v_step: wp.array(dtype=vec2),
+        reversals: wp.array(dtype=wp.int32),
+        reversal_speed: wp.array(dtype=scalar),
+        alive: wp.array(dtype=wp.int32),
+        exited: wp.array(dtype=wp.int32),
+        exit_time: wp.array(dtype=wp.float64),
+        part_vmax: wp.array(dtype=scalar),
+        part_vymax: wp.array(dtype=scalar),
+        part_in_hopper: wp.array(dtype=scalar),
+        trial_unstable: wp.array(dtype=wp.int32),
+        chunk_vmax: wp.array(dtype=scalar),
+        stale: wp.array(dtype=wp.int32),
     ):
-        i = wp.tid()
-        t = trial_slot[i]
-        if alive[i] == 0 or trial_running[t] == 0:
-            return
-        p = x_new[i]
-        ve = ksum[i]
+        """End of step for running particle i of trial t: commit the step's result
+        positions p and mean velocity ve (= sum_s b_s k_s), keep the last stage's
+        velocity vs, test chatter and blow-up, mark exits and removals, and write
+        the per-particle values that reduce_trials reduces (finalize_step's
+        arguments document the arrays)."""
         ve_old = v_step[i]
         x[i] = p
-        v_last[i] = v_stage[i]
+        v_last[i] = vs
         v_step[i] = ve
         speed = wp.length(ve)
-        g = trial_g[t]
         # chatter: the step velocity turned by more than 120 degrees at every one of
         # CHATTER_STEPS steps and kept at least half its speed (CHATTER_STEPS doc)
         if speed > scalar(CHATTER_FLOOR) * g and wp.dot(ve, ve_old) < scalar(-0.5) * speed * wp.length(ve_old):
@@ -161,7 +161,6 @@ def integrate_kernels(scalar):
         # stage's: past an explicit method's stability limit the step map can have
         # a spurious fixed point, sum_s b_s k_s = 0 with the stages themselves far
         # from rest; at a true rest every stage vanishes.
-        vs = v_stage[i]
         rest_speed = wp.max(speed, wp.length(vs))
         rest_vy = wp.max(wp.abs(ve[1]), wp.abs(vs[1]))
         # A step longer than half a radius or half the skin is a blow-up or a step
@@ -202,6 +201,104 @@ def integrate_kernels(scalar):
         d = p - x_ref[i]
         if wp.dot(d, d) > skin_half * skin_half:
             stale[0] = 1
+
+    @wp.kernel
+    def finalize_step(
+        x_new: wp.array(dtype=vec2),  # the step's result positions, (P,)
+        v_stage: wp.array(dtype=vec2),  # the last stage's velocities, (P,)
+        ksum: wp.array(dtype=vec2),  # sum_s b_s k_s: the step's mean velocity, (P,)
+        radius: wp.array(dtype=scalar),
+        trial_slot: wp.array(dtype=wp.int32),
+        trial_status: wp.array(dtype=wp.int32),
+        trial_running: wp.array(dtype=wp.int32),
+        trial_time: wp.array(dtype=wp.float64),  # time since opening, before this step
+        trial_g: wp.array(dtype=scalar),
+        x_ref: wp.array(dtype=vec2),  # positions when the lists were built
+        dt: scalar,
+        skin_half: scalar,  # skin / 2: lists stale beyond this displacement [<R>]
+        removal_y: scalar,
+        clog_component: int,
+        x: wp.array(dtype=vec2),  # out: committed positions
+        v_last: wp.array(dtype=vec2),  # out: last stage velocity (lagged warm start)
+        v_step: wp.array(dtype=vec2),  # in/out: the step's mean velocity (in: the previous step's)
+        reversals: wp.array(dtype=wp.int32),  # in/out: consecutive reversals of v_step, (P,)
+        reversal_speed: wp.array(dtype=scalar),  # in/out: |v_step| at the first of them, (P,) [<R>/time]
+        alive: wp.array(dtype=wp.int32),  # in/out
+        exited: wp.array(dtype=wp.int32),  # in/out
+        exit_time: wp.array(dtype=wp.float64),  # in/out
+        part_vmax: wp.array(dtype=scalar),  # out: clog metric / g above the exit, else 0, (P,)
+        part_vymax: wp.array(dtype=scalar),  # out: |v_y| / g above the exit, else 0, (P,)
+        part_in_hopper: wp.array(dtype=scalar),  # out: 1 if not yet out, else 0, (P,)
+        trial_unstable: wp.array(dtype=wp.int32),  # out
+        chunk_vmax: wp.array(dtype=scalar),  # out: (1,) max speed over the chunk
+        stale: wp.array(dtype=wp.int32),  # out: (1,) some list went stale
+    ):
+        i = wp.tid()
+        t = trial_slot[i]
+        if alive[i] == 0 or trial_running[t] == 0:
+            return
+        commit_particle(i, t, x_new[i], ksum[i], v_stage[i], radius, trial_status, trial_time, trial_g[t], x_ref, dt, skin_half,
+                        removal_y, clog_component, x, v_last, v_step, reversals, reversal_speed, alive, exited, exit_time,
+                        part_vmax, part_vymax, part_in_hopper, trial_unstable, chunk_vmax, stale)  # fmt: skip
+
+    @wp.kernel(launch_bounds=STAGE_LAUNCH_BOUNDS)
+    def lagged_last_stage(
+        m: Model,
+        x_in: wp.array(dtype=vec2),  # last stage's positions [<R>], (P,)
+        v_nbr: wp.array(dtype=vec2),  # previous stage's velocities [<R>/time], (P,)
+        trial_slot: wp.array(dtype=wp.int32),  # (P,)
+        nbr: wp.array2d(dtype=wp.int32),
+        nbr_count: wp.array(dtype=wp.int32),
+        trial_running: wp.array(dtype=wp.int32),  # (T,)
+        trial_exit_half: wp.array(dtype=scalar),  # (T,)
+        trial_floor: wp.array(dtype=wp.int32),  # (T,)
+        ksum: wp.array(dtype=vec2),  # in: sum of b_s k_s over the earlier stages, (P,)
+        b_stage: scalar,
+        first: int,  # 1 if this is the only stage (Euler): no earlier sum to add
+        # the rest as finalize_step's (x: in, positions at the start of the step; out, committed)
+        radius: wp.array(dtype=scalar),
+        trial_status: wp.array(dtype=wp.int32),
+        trial_time: wp.array(dtype=wp.float64),
+        trial_g: wp.array(dtype=scalar),
+        x_ref: wp.array(dtype=vec2),
+        dt: scalar,
+        skin_half: scalar,
+        removal_y: scalar,
+        clog_component: int,
+        x: wp.array(dtype=vec2),
+        v_last: wp.array(dtype=vec2),
+        v_step: wp.array(dtype=vec2),
+        reversals: wp.array(dtype=wp.int32),
+        reversal_speed: wp.array(dtype=scalar),
+        alive: wp.array(dtype=wp.int32),
+        exited: wp.array(dtype=wp.int32),
+        exit_time: wp.array(dtype=wp.float64),
+        part_vmax: wp.array(dtype=scalar),
+        part_vymax: wp.array(dtype=scalar),
+        part_in_hopper: wp.array(dtype=scalar),
+        trial_unstable: wp.array(dtype=wp.int32),
+        chunk_vmax: wp.array(dtype=scalar),
+        stale: wp.array(dtype=wp.int32),
+    ):
+        """The lagged solver's last RK stage and finalize_step in one pass: the
+        stage's velocity, the step's result x0 + dt sum_s b_s k_s, and its commit,
+        without storing the stage's positions, velocities and sum for a second
+        kernel to read back (the same arithmetic as lagged_stage + finalize_step,
+        bit for bit).  Safe in place: the gather reads x_in and v_nbr only, and x
+        (x0, then the committed positions) only at particle i."""
+        i = wp.tid()
+        t = trial_slot[i]
+        if alive[i] == 0 or trial_running[t] == 0:
+            return
+        g = trial_g[t]
+        force, diag, vsum = gather(i, x_in, v_nbr, radius, nbr, nbr_count, g, trial_exit_half[t], trial_floor[t], m)
+        v = (force + vsum) / diag
+        ks = b_stage * v
+        if first == 0:
+            ks = ksum[i] + ks
+        commit_particle(i, t, x[i] + dt * ks, ks, v, radius, trial_status, trial_time, g, x_ref, dt, skin_half,
+                        removal_y, clog_component, x, v_last, v_step, reversals, reversal_speed, alive, exited, exit_time,
+                        part_vmax, part_vymax, part_in_hopper, trial_unstable, chunk_vmax, stale)  # fmt: skip
 
     @wp.kernel
     def update_trials(
@@ -281,4 +378,4 @@ def integrate_kernels(scalar):
         wp.tile_store(trial_vmax, vmax, offset=t)
         wp.tile_store(trial_vymax, vymax, offset=t)
 
-    return SimpleNamespace(finalize_step=finalize_step, reduce_trials=reduce_trials, update_trials=update_trials)
+    return SimpleNamespace(finalize_step=finalize_step, lagged_last_stage=lagged_last_stage, reduce_trials=reduce_trials, update_trials=update_trials)

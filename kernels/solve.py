@@ -475,6 +475,7 @@ def solve_kernels(scalar):
         wp.tile_store(out, acc, offset=t)
 
     return SimpleNamespace(
+        gather=gather,
         lagged_stage=lagged_stage,
         cg_begin=cg_begin,
         cg_begin_trials=cg_begin_trials,

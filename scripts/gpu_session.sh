@@ -111,7 +111,7 @@ sitting6)
   # times and chunk profile, then campaigns5 until the end; bench.tgz in $OUT after each bench
   limit=${2:-560}
   bash "$SELF" setup || exit 1
-  for v in .whl .whlv/quad .whlbase .whlv/pre .whlv/lb4 .whlv/quadlb3 .whl .whlv/quad .whlv/lb4 .whlv/quadlb3 .whl; do
+  for v in ${VARIANTS:-.whl .whlv/quad .whlbase .whlv/lb4 .whlv/quadlb3 .whl .whlv/quad}; do
     [ -d "$v" ] && STEPS=1000 bash "$SELF" variant "$v" 45
     tar czf "$OUT/bench.tgz" -C /tmp camp
   done
