@@ -16,7 +16,12 @@ import warp as wp
 wp.set_module_options({"enable_backward": False})
 
 from hopper.kernels.forces import force_functions
-from hopper.kernels.solve import REDUCE_TILE, STAGE_LAUNCH_BOUNDS, solve_kernels
+from hopper.kernels.solve import REDUCE_TILE, solve_kernels
+
+LAST_STAGE_LAUNCH_BOUNDS = None
+"""CUDA __launch_bounds__ of lagged_last_stage (threads, min blocks per SM), or None
+for the compiler's choice (91 registers a thread for float64 on sm_90: 2 blocks of
+256 per SM, against 3 for lagged_stage's 72).  Speed only, never the arithmetic."""
 
 # Trial status codes (trial_status array).
 SETTLING = 0
@@ -241,7 +246,7 @@ def integrate_kernels(scalar):
                         removal_y, clog_component, x, v_last, v_step, reversals, reversal_speed, alive, exited, exit_time,
                         part_vmax, part_vymax, part_in_hopper, trial_unstable, chunk_vmax, stale)  # fmt: skip
 
-    @wp.kernel(launch_bounds=STAGE_LAUNCH_BOUNDS)
+    @wp.kernel(launch_bounds=LAST_STAGE_LAUNCH_BOUNDS)
     def lagged_last_stage(
         m: Model,
         x_in: wp.array(dtype=vec2),  # last stage's positions [<R>], (P,)

@@ -14,7 +14,8 @@
 # python3) must have warp-lang.
 set -euo pipefail
 name=$1 rev=$2 patch=-
-if [ "${3:-}" != "${3%.patch}" ]; then patch=$3; shift; fi
+arg3=${3:-}
+if [ "$arg3" != "${arg3%.patch}" ]; then patch=$3; shift; fi
 file=${3:--} expr=${4:-}
 py=${PYTHON:-python3}
 root=$(git rev-parse --show-toplevel)
