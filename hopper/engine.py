@@ -456,9 +456,11 @@ class Simulation:
                        S(num.dt), S(0.5 * num.skin), S(pr.removal_y), CLOG_VY if pr.clog_component == "vy" else CLOG_SPEED]
         commit_outputs = [st.x, st.v_last, st.v_step, st.reversals, st.reversal_speed, st.alive, st.exited, st.exit_time,
                           self.part_vmax, self.part_vymax, self.part_in_hopper, self.trial_unstable, self.chunk_vmax, self.stale]
-        if self.tableau.name != "implicit" and num.solver == "lagged":
+        if self.tableau.name != "implicit" and num.solver == "lagged" and last > 0:
             # the last stage and the end of step fused into one kernel (one pass over the
-            # particles less; BENCHMARKS.md): stages 0 .. last-1 as usual, then that
+            # particles less; BENCHMARKS.md): stages 0 .. last-1 as usual, then that.
+            # Not for one-stage methods: their stage reads the committed x and v_last,
+            # which the fused kernel overwrites while neighbours still read them.
             for s in range(last):
                 self._lagged_stage(s)
             x_in, v_in, _, _ = self._stage_buffers(last)
@@ -476,8 +478,9 @@ class Simulation:
             if self.tableau.name == "implicit":
                 self._implicit_step()
             else:
+                stage = self._exact_stage if num.solver == "exact" else self._lagged_stage
                 for s in range(self.tableau.stages):
-                    self._exact_stage(s)
+                    stage(s)
             wp.launch(
                 self.k_int.finalize_step,
                 dim=st.P,

@@ -259,7 +259,7 @@ def integrate_kernels(scalar):
         trial_floor: wp.array(dtype=wp.int32),  # (T,)
         ksum: wp.array(dtype=vec2),  # in: sum of b_s k_s over the earlier stages, (P,)
         b_stage: scalar,
-        first: int,  # 1 if this is the only stage (Euler): no earlier sum to add
+        first: int,  # 1 if this is the only stage: no earlier sum to add (unused while Euler is never fused)
         # the rest as finalize_step's (x: in, positions at the start of the step; out, committed)
         radius: wp.array(dtype=scalar),
         trial_status: wp.array(dtype=wp.int32),
@@ -289,8 +289,9 @@ def integrate_kernels(scalar):
         stage's velocity, the step's result x0 + dt sum_s b_s k_s, and its commit,
         without storing the stage's positions, velocities and sum for a second
         kernel to read back (the same arithmetic as lagged_stage + finalize_step,
-        bit for bit).  Safe in place: the gather reads x_in and v_nbr only, and x
-        (x0, then the committed positions) only at particle i."""
+        bit for bit).  Safe in place when x_in and v_nbr are other arrays than x and
+        v_last (methods of two stages or more): the gather reads x_in and v_nbr, and
+        x (x0, then the committed positions) only at particle i."""
         i = wp.tid()
         t = trial_slot[i]
         if alive[i] == 0 or trial_running[t] == 0:
