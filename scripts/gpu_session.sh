@@ -12,7 +12,7 @@
 #   bash scripts/gpu_session.sh campaigns3  the third's: the 800-particle grid again (from its checkpoints),
 #                                           200 particles at g = 1e-3 with the implicit method (dt 10)
 #   bash scripts/gpu_session.sh campaigns5  800 particles at g = 1e-3 and 3e-3 (implicit, 60 trials per w/d)
-#   bash scripts/gpu_session.sh sitting6 S  the sixth's: stage-variant A/B, kernel times, then campaigns5
+#   bash scripts/gpu_session.sh sitting6 S  stage-variant A/B (VARIANTS: wheel folders), kernel times, then campaigns5
 #   bash scripts/gpu_session.sh more NAME W G DT  one more implicit 200-particle sweep (100 trials per w/d)
 #   bash scripts/gpu_session.sh wait S      wait up to S seconds (less if all campaigns end), then snapshot
 #   bash scripts/gpu_session.sh snapshot    everything so far -> $OUT/session.tgz.NN (<= 15 MB parts)
@@ -111,7 +111,7 @@ sitting6)
   # times and chunk profile, then campaigns5 until the end; bench.tgz in $OUT after each bench
   limit=${2:-560}
   bash "$SELF" setup || exit 1
-  for v in ${VARIANTS:-.whl .whlv/quad .whlbase .whlv/lb4 .whlv/quadlb3 .whl .whlv/quad}; do
+  for v in ${VARIANTS:-.whl .whlv/unfused .whlv/fusedlb3 .whlv/quadfused .whlv/quad .whlbase .whlv/lb4 .whl .whlv/unfused .whlv/quadfused}; do
     [ -d "$v" ] && STEPS=1000 bash "$SELF" variant "$v" 45
     tar czf "$OUT/bench.tgz" -C /tmp camp
   done
