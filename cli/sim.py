@@ -9,10 +9,9 @@ from typing import Optional
 
 import numpy as np
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from hopper.cli.common import command_line, console, err_console, fail, user_errors
+from hopper.cli.common import command_line, console, err_console, fail, trial_progress, user_errors
 
 
 def build_config(
@@ -138,8 +137,7 @@ def sim(
     n_workers = min(n_workers, trials)
 
     done = []
-    columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
-    with Progress(*columns, console=err_console, transient=False) as bar:
+    with trial_progress() as bar:
         task = bar.add_task(f"w/d={w_over_d:g} g={g:g} N={cfg.scene.n_particles}", total=trials)
 
         def on_done(results):

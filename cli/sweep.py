@@ -8,10 +8,9 @@ from types import SimpleNamespace
 from typing import List, Optional
 
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from hopper.cli.common import command_line, console, err_console, fail, user_errors
+from hopper.cli.common import command_line, console, err_console, fail, trial_progress, user_errors
 
 LIST_HELP = "'a,b,c', a range 'start:stop:num' or 'start:stop:num:log'"
 
@@ -135,8 +134,7 @@ def sweep(
         console.print(_plan_table(spec, survey(spec, shard_dir)))
         return
 
-    columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
-    with Progress(*columns, console=err_console, transient=False) as bar:
+    with trial_progress() as bar:
         state = {}
 
         def on_start(outcomes):

@@ -17,6 +17,8 @@ def test_sim_writes_an_archive_that_info_reads_and_appends(tmp_path):
     r = runner.invoke(app, ["sim", *TINY, "--w-over-d", "0.6", "--trials", "2", "--out", str(out)])
     assert r.exit_code == 0, r.output
     assert "2 trials appended" in r.output
+    # stderr is not a terminal here: plain progress lines, the last at completion
+    assert "2/2 trials" in r.output
     camp = open_archive(out)
     assert camp.n_trials == 2
     assert list(camp.trials["seed"]) == [0, 1]
@@ -99,3 +101,24 @@ def test_explicit_dt_limit_matches_linear_theory_and_sim_warns_past_it(tmp_path)
     assert "stability limit" in r.output
     r = runner.invoke(app, ["sim", *TINY, "--w-over-d", "3", "--out", str(tmp_path / "ok.h5")])
     assert r.exit_code == 0 and "stability limit" not in r.output
+
+
+def test_log_progress_prints_at_most_every_interval_and_at_completion():
+    """Progress for a log file (nohup): a line when `every` seconds have passed or
+    the task completed, with done/total, elapsed time and a linear time left."""
+    import io
+
+    from rich.console import Console
+
+    from hopper.cli.common import LogProgress
+
+    now = [0.0]
+    out = io.StringIO()
+    bar = LogProgress(Console(file=out, width=200), every=60.0, clock=lambda: now[0])
+    task = bar.add_task("sweep c.h5", total=10)
+    for t, n in [(10.0, 1), (59.0, 1), (61.0, 2), (100.0, 1), (130.0, 5)]:
+        now[0] = t
+        bar.advance(task, n)
+    lines = out.getvalue().splitlines()
+    # 61 s: 4 done in 61 s, 6 left at that rate -> 92 s; 100 s is within 60 s of it; 130 s completes
+    assert lines == ["sweep c.h5: 4/10 trials, 0:01:01 elapsed, ~0:01:32 left", "sweep c.h5: 10/10 trials, 0:02:10 elapsed"]
