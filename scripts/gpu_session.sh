@@ -119,6 +119,8 @@ sitting6)
   [ -d /tmp/sitequad ] && PYTHONPATH=/tmp/sitequad:/tmp/warp-site timeout 40 \
     python3 scripts/gpu_suite.py "$CAMP/suite_quad" --quick --only=bandwidth_probe 2>&1 | tail -n 8
   tar czf "$OUT/bench.tgz" -C /tmp camp
+  # campaigns only where some minutes are left (a short sitting is the A/B alone)
+  [ $((limit - SECONDS)) -gt 150 ] || exit 0
   bash "$SELF" campaigns5
   bash "$SELF" wait $((limit - SECONDS - 20))
   ;;
