@@ -18,10 +18,12 @@ wp.set_module_options({"enable_backward": False})
 from hopper.kernels.forces import force_functions
 from hopper.kernels.solve import REDUCE_TILE, solve_kernels
 
-LAST_STAGE_LAUNCH_BOUNDS = None
-"""CUDA __launch_bounds__ of lagged_last_stage (threads, min blocks per SM), or None
-for the compiler's choice (91 registers a thread for float64 on sm_90: 2 blocks of
-256 per SM, against 3 for lagged_stage's 72).  Speed only, never the arithmetic."""
+LAST_STAGE_LAUNCH_BOUNDS = (256, 3)
+"""CUDA __launch_bounds__ of lagged_last_stage (threads per block, min blocks per
+SM), or None for the compiler's choice.  Uncapped it takes 91 registers a thread for
+float64 on sm_90 (2 blocks of 256 per SM); (256, 3) caps it at 80 (a few spills):
+1.47e9 against 1.42e9 particle-steps/s at 1024 x 800 on the H100 (BENCHMARKS.md,
+session 7).  Speed only, never the arithmetic."""
 
 # Trial status codes (trial_status array).
 SETTLING = 0

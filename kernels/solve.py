@@ -33,11 +33,13 @@ from hopper.kernels.forces import force_functions
 
 REDUCE_TILE = 256
 """Threads per trial in the per-trial reductions (one tile block per trial)."""
-STAGE_LAUNCH_BOUNDS = None
-"""CUDA __launch_bounds__ of the lagged RK stage kernel, (threads, min blocks per
-SM), or None to let the compiler choose (72 registers a thread for float64, 3
-blocks of 256 per SM on sm_90).  A register cap changes only speed, never the arithmetic:
-BENCHMARKS.md has the measured variants."""
+STAGE_LAUNCH_BOUNDS = (256, 4)
+"""CUDA __launch_bounds__ of the lagged RK stage kernel, (threads per block, min
+blocks per SM), or None to let the compiler choose.  (256, 4) caps it at 64
+registers a thread for float64 on sm_90 (4 blocks of 256 per SM, 50 % occupancy,
+against 72 registers and 3 blocks uncapped): 1.55e9 against 1.40e9 particle-steps/s
+at 1024 x 800 on the H100 (BENCHMARKS.md, session 7).  A register cap changes only
+speed, never the arithmetic.  Launches use Warp's default 256 threads a block."""
 
 
 @functools.cache
