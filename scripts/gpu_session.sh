@@ -15,6 +15,7 @@
 #   bash scripts/gpu_session.sh sitting6 S  stage-variant A/B (VARIANTS: wheel folders), kernel times, then campaigns5
 #   bash scripts/gpu_session.sh more NAME W G DT  one more implicit 200-particle sweep (100 trials per w/d)
 #   bash scripts/gpu_session.sh wait S      wait up to S seconds (less if all campaigns end), then snapshot
+#   bash scripts/gpu_session.sh ckpt        (a call carrying .ckpt) stash mid-trial checkpoints for campaigns5
 #   bash scripts/gpu_session.sh snapshot    everything so far -> $OUT/session.tgz.NN (<= 15 MB parts)
 #
 # Campaigns resume (hopper sweep --resume) from whatever /tmp/camp holds, so a
@@ -96,6 +97,14 @@ campaigns5)
   # at g = 1e-3 (implicit dt 10) and 3e-3 (implicit dt 3), 60 trials per w/d, both in
   # one GPU at once; the 200-particle g-sweep runs on the development machine's CPU
   # (3e-3 and 3e-4 done in session 6, 2 cores, < 1 h each)
+  # resume what archive/in_progress holds (session 7: 6 min of both; their mid-trial
+  # checkpoints, 28 MB, are not committed: carry .ckpt in a call of its own, `ckpt`)
+  for n in gpu_N800_g1e-3_implicit gpu_N800_g3e-3_implicit; do
+    if [ ! -e "$CAMP/$n.h5" ] && [ -e "$ROOT/archive/in_progress/$n.h5" ]; then
+      cp -r "$ROOT/archive/in_progress/$n.h5" "$ROOT/archive/in_progress/$n.h5.shards" "$CAMP/"
+      [ -d "/tmp/ckpt/$n.h5.shards" ] && cp /tmp/ckpt/$n.h5.shards/*.ckpt "$CAMP/$n.h5.shards/"
+    fi
+  done
   (cd "$CAMP" && setsid nohup bash -c "
     $HOP sweep --device cuda --integrator implicit --dt 10 --resume --w-over-d 1.8,2.0,2.2,2.4,2.6,2.8,3.0 --g 1e-3 --trials 60 --seed 2050 --out $CAMP/gpu_N800_g1e-3_implicit.h5
   " > "$CAMP/queue_N800.log" 2>&1 < /dev/null &)
@@ -151,6 +160,10 @@ campaigns)
   " > "$CAMP/queue2.log" 2>&1 < /dev/null &
   sleep 2
   echo "started: $(pgrep -fc 'hopper sweep') sweeps"
+  ;;
+ckpt)
+  # a call of its own carrying .ckpt (git-excluded): mid-trial checkpoints for campaigns5
+  mkdir -p /tmp/ckpt && cp -r .ckpt/. /tmp/ckpt/ && du -sh /tmp/ckpt
   ;;
 snapshot)
   nvidia-smi --query-gpu=utilization.gpu,memory.used --format=csv,noheader > "$CAMP/nvidia_smi_now.txt" 2>&1
