@@ -120,7 +120,7 @@ sitting6)
   # times and chunk profile, then campaigns5 until the end; bench.tgz in $OUT after each bench
   limit=${2:-560}
   bash "$SELF" setup || exit 1
-  for v in ${VARIANTS:-.whl .whlv/unfused .whlv/fusedlb3 .whlv/quadfused .whlv/quad .whlbase .whlv/lb4 .whl .whlv/unfused .whlv/quadfused}; do
+  for v in ${VARIANTS:-.whl .whlv/fusedlb3 .whlv/lb4 .whl .whlv/unfused}; do
     [ -d "$v" ] && STEPS=1000 bash "$SELF" variant "$v" 45
     tar czf "$OUT/bench.tgz" -C /tmp camp
   done
