@@ -446,16 +446,26 @@ class Simulation:
             self._step_graph = capture.graph
         wp.capture_launch(self._step_graph)
 
+    def _step_end(self):
+        """The end-of-step arrays and constants (kernels/integrate.py StepEnd)."""
+        st, S = self.state, self.scalar
+        num, pr = self.config.numerics, self.config.protocol
+        end = self.k_int.StepEnd()
+        end.dt, end.skin_half, end.removal_y = S(num.dt), S(0.5 * num.skin), S(pr.removal_y)
+        end.clog_component = CLOG_VY if pr.clog_component == "vy" else CLOG_SPEED
+        for name in ("radius", "trial_status", "trial_time", "x", "v_last", "v_step", "reversals", "reversal_speed",
+                     "alive", "exited", "exit_time"):  # fmt: skip
+            setattr(end, name, getattr(st, name))
+        for name in ("x_ref", "part_vmax", "part_vymax", "part_in_hopper", "trial_unstable", "chunk_vmax", "stale"):
+            setattr(end, name, getattr(self, name))
+        return end
+
     def step(self) -> None:
         """Advance every running trial by one step of dt."""
         st, S = self.state, self.scalar
         num, pr = self.config.numerics, self.config.protocol
         last = self.tableau.stages - 1
-        # finalize_step's arguments after its first three (the step's result)
-        commit_args = [st.radius, st.trial_slot, st.trial_status, st.trial_running, st.trial_time, st.trial_g, self.x_ref,
-                       S(num.dt), S(0.5 * num.skin), S(pr.removal_y), CLOG_VY if pr.clog_component == "vy" else CLOG_SPEED]
-        commit_outputs = [st.x, st.v_last, st.v_step, st.reversals, st.reversal_speed, st.alive, st.exited, st.exit_time,
-                          self.part_vmax, self.part_vymax, self.part_in_hopper, self.trial_unstable, self.chunk_vmax, self.stale]
+        end = self._step_end()
         if self.tableau.name != "implicit" and num.solver == "lagged" and last > 0:
             # the last stage and the end of step fused into one kernel (one pass over the
             # particles less; BENCHMARKS.md): stages 0 .. last-1 as usual, then that.
@@ -464,15 +474,11 @@ class Simulation:
             for s in range(last):
                 self._lagged_stage(s)
             x_in, v_in, _, _ = self._stage_buffers(last)
-            _, b_last, first, _ = self._stage_coefficients(last)
-            radius, trial_slot, trial_status, trial_running, trial_time, trial_g = commit_args[:6]
             wp.launch(
                 self.k_int.lagged_last_stage,
                 dim=st.P,
-                inputs=[self.model, x_in, v_in, trial_slot, self.nbr, self.nbr_count, trial_running, st.trial_exit_half,
-                        st.trial_floor, self.ksum, b_last, first, radius, trial_status, trial_time, trial_g,
-                        *commit_args[6:]],
-                outputs=commit_outputs,
+                inputs=[self.model, x_in, v_in, st.trial_slot, self.nbr, self.nbr_count, st.trial_running, st.trial_g,
+                        st.trial_exit_half, st.trial_floor, self.ksum, S(self.tableau.b[last]), end],
             )  # fmt: skip
         else:
             if self.tableau.name == "implicit":
@@ -484,8 +490,7 @@ class Simulation:
             wp.launch(
                 self.k_int.finalize_step,
                 dim=st.P,
-                inputs=[self.xbuf[last % 2], self.vbuf[last % 2], self.ksum, *commit_args],
-                outputs=commit_outputs,
+                inputs=[self.xbuf[last % 2], self.vbuf[last % 2], self.ksum, st.trial_slot, st.trial_running, st.trial_g, end],
             )  # fmt: skip
         per_trial = (st.T, st.N)
         wp.launch_tiled(

@@ -110,60 +110,58 @@ def integrate_kernels(scalar):
         if value > target[k]:
             wp.atomic_max(target, k, value)
 
+    @wp.struct
+    class StepEnd:
+        """What the end of a step reads and writes besides the step's result: the
+        arrays and constants of finalize_step and lagged_last_stage."""
+
+        radius: wp.array(dtype=scalar)  # [<R>], (P,)
+        trial_status: wp.array(dtype=wp.int32)  # (T,)
+        trial_time: wp.array(dtype=wp.float64)  # time since opening, before this step, (T,)
+        x_ref: wp.array(dtype=vec2)  # positions when the lists were built, (P,)
+        dt: scalar
+        skin_half: scalar  # skin / 2: lists stale beyond this displacement [<R>]
+        removal_y: scalar  # particles below it are removed [<R>]
+        clog_component: int  # CLOG_SPEED or CLOG_VY
+        x: wp.array(dtype=vec2)  # out: committed positions [<R>], (P,)
+        v_last: wp.array(dtype=vec2)  # out: last stage velocity (lagged warm start), (P,)
+        v_step: wp.array(dtype=vec2)  # in/out: the step's mean velocity (in: the previous step's), (P,)
+        reversals: wp.array(dtype=wp.int32)  # in/out: consecutive reversals of v_step, (P,)
+        reversal_speed: wp.array(dtype=scalar)  # in/out: |v_step| at the first of them, (P,) [<R>/time]
+        alive: wp.array(dtype=wp.int32)  # in/out, (P,)
+        exited: wp.array(dtype=wp.int32)  # in/out, (P,)
+        exit_time: wp.array(dtype=wp.float64)  # in/out, (P,)
+        part_vmax: wp.array(dtype=scalar)  # out: clog metric / g above the exit, else 0, (P,)
+        part_vymax: wp.array(dtype=scalar)  # out: |v_y| / g above the exit, else 0, (P,)
+        part_in_hopper: wp.array(dtype=scalar)  # out: 1 if not yet out, else 0, (P,)
+        trial_unstable: wp.array(dtype=wp.int32)  # out, (T,)
+        chunk_vmax: wp.array(dtype=scalar)  # out: (1,) max speed over the chunk
+        stale: wp.array(dtype=wp.int32)  # out: (1,) some list went stale
+
     @wp.func
-    def commit_particle(
-        i: int,
-        t: int,
-        p: vec2,
-        ve: vec2,
-        vs: vec2,
-        radius: wp.array(dtype=scalar),
-        trial_status: wp.array(dtype=wp.int32),
-        trial_time: wp.array(dtype=wp.float64),
-        g: scalar,
-        x_ref: wp.array(dtype=vec2),
-        dt: scalar,
-        skin_half: scalar,
-        removal_y: scalar,
-        clog_component: int,
-        x: wp.array(dtype=vec2),
-        v_last: wp.array(dtype=vec2),
-        v_step: wp.array(dtype=vec2),
-        reversals: wp.array(dtype=wp.int32),
-        reversal_speed: wp.array(dtype=scalar),
-        alive: wp.array(dtype=wp.int32),
-        exited: wp.array(dtype=wp.int32),
-        exit_time: wp.array(dtype=wp.float64),
-        part_vmax: wp.array(dtype=scalar),
-        part_vymax: wp.array(dtype=scalar),
-        part_in_hopper: wp.array(dtype=scalar),
-        trial_unstable: wp.array(dtype=wp.int32),
-        chunk_vmax: wp.array(dtype=scalar),
-        stale: wp.array(dtype=wp.int32),
-    ):
-        """End of step for running particle i of trial t: commit the step's result
-        positions p and mean velocity ve (= sum_s b_s k_s), keep the last stage's
-        velocity vs, test chatter and blow-up, mark exits and removals, and write
-        the per-particle values that reduce_trials reduces (finalize_step's
-        arguments document the arrays)."""
-        ve_old = v_step[i]
-        x[i] = p
-        v_last[i] = vs
-        v_step[i] = ve
+    def commit_particle(i: int, t: int, p: vec2, ve: vec2, vs: vec2, g: scalar, e: StepEnd):
+        """End of step for running particle i of trial t (gravity g): commit the
+        step's result positions p and mean velocity ve (= sum_s b_s k_s), keep the
+        last stage's velocity vs, test chatter and blow-up, mark exits and removals,
+        and write the per-particle values that reduce_trials reduces."""
+        ve_old = e.v_step[i]
+        e.x[i] = p
+        e.v_last[i] = vs
+        e.v_step[i] = ve
         speed = wp.length(ve)
         # chatter: the step velocity turned by more than 120 degrees at every one of
         # CHATTER_STEPS steps and kept at least half its speed (CHATTER_STEPS doc)
         if speed > scalar(CHATTER_FLOOR) * g and wp.dot(ve, ve_old) < scalar(-0.5) * speed * wp.length(ve_old):
-            n_rev = reversals[i] + 1
+            n_rev = e.reversals[i] + 1
             if n_rev == 1:
-                reversal_speed[i] = speed
+                e.reversal_speed[i] = speed
             if n_rev >= CHATTER_STEPS:
-                if speed >= scalar(0.5) * reversal_speed[i]:
-                    wp.atomic_max(trial_unstable, t, CHATTER)
+                if speed >= scalar(0.5) * e.reversal_speed[i]:
+                    wp.atomic_max(e.trial_unstable, t, CHATTER)
                 n_rev = 0
-            reversals[i] = n_rev
+            e.reversals[i] = n_rev
         else:
-            reversals[i] = 0
+            e.reversals[i] = 0
         # The rest tests read the larger of the step's mean velocity and its last
         # stage's: past an explicit method's stability limit the step map can have
         # a spurious fixed point, sum_s b_s k_s = 0 with the stages themselves far
@@ -173,10 +171,10 @@ def integrate_kernels(scalar):
         # A step longer than half a radius or half the skin is a blow-up or a step
         # no neighbour list can follow.  NaN fails every comparison: this also
         # catches non-finite values.
-        if not (speed * dt < wp.min(scalar(0.5) * radius[i], skin_half)):
-            wp.atomic_max(trial_unstable, t, BLOW_UP)
+        if not (speed * e.dt < wp.min(scalar(0.5) * e.radius[i], e.skin_half)):
+            wp.atomic_max(e.trial_unstable, t, BLOW_UP)
         if not (wp.abs(p[0]) + wp.abs(p[1]) < scalar(1.0e7)):
-            wp.atomic_max(trial_unstable, t, BLOW_UP)
+            wp.atomic_max(e.trial_unstable, t, BLOW_UP)
         # The per-trial count and maxima of these are taken by reduce_trials (a
         # tile reduction per trial), not by atomics here: 800 particles of a trial
         # hitting one counter every step serialise (BENCHMARKS.md, 2026-12-15).
@@ -184,69 +182,46 @@ def integrate_kernels(scalar):
         in_hopper = scalar(0.0)
         metric = scalar(0.0)
         vy = scalar(0.0)
-        if exited[i] == 0:
-            if trial_status[t] == FLOWING and p[1] < scalar(0.0):
-                exited[i] = 1
-                exit_time[i] = trial_time[t] + wp.float64(dt)
+        if e.exited[i] == 0:
+            if e.trial_status[t] == FLOWING and p[1] < scalar(0.0):
+                e.exited[i] = 1
+                e.exit_time[i] = e.trial_time[t] + wp.float64(e.dt)
             else:
                 in_hopper = scalar(1.0)
                 if p[1] > scalar(0.0):
                     vy = rest_vy / g
                     metric = vy
-                    if clog_component != CLOG_VY:
+                    if e.clog_component != CLOG_VY:
                         metric = rest_speed / g
-        part_in_hopper[i] = in_hopper
-        part_vmax[i] = metric
-        part_vymax[i] = vy
-        if p[1] < removal_y:
-            alive[i] = 0
+        e.part_in_hopper[i] = in_hopper
+        e.part_vmax[i] = metric
+        e.part_vymax[i] = vy
+        if p[1] < e.removal_y:
+            e.alive[i] = 0
             # parked out of everyone's reach: the force loops then need no alive
             # test of their neighbours (one dependent load less per pair; lists
             # built before it left still hold it until the next rebuild)
-            x[i] = vec2(p[0], p[1] - scalar(PARKED_DEPTH))
-        max_into(chunk_vmax, 0, speed)
-        d = p - x_ref[i]
-        if wp.dot(d, d) > skin_half * skin_half:
-            stale[0] = 1
+            e.x[i] = vec2(p[0], p[1] - scalar(PARKED_DEPTH))
+        max_into(e.chunk_vmax, 0, speed)
+        d = p - e.x_ref[i]
+        if wp.dot(d, d) > e.skin_half * e.skin_half:
+            e.stale[0] = 1
 
     @wp.kernel
     def finalize_step(
-        x_new: wp.array(dtype=vec2),  # the step's result positions, (P,)
-        v_stage: wp.array(dtype=vec2),  # the last stage's velocities, (P,)
+        x_new: wp.array(dtype=vec2),  # the step's result positions [<R>], (P,)
+        v_stage: wp.array(dtype=vec2),  # the last stage's velocities [<R>/time], (P,)
         ksum: wp.array(dtype=vec2),  # sum_s b_s k_s: the step's mean velocity, (P,)
-        radius: wp.array(dtype=scalar),
-        trial_slot: wp.array(dtype=wp.int32),
-        trial_status: wp.array(dtype=wp.int32),
-        trial_running: wp.array(dtype=wp.int32),
-        trial_time: wp.array(dtype=wp.float64),  # time since opening, before this step
-        trial_g: wp.array(dtype=scalar),
-        x_ref: wp.array(dtype=vec2),  # positions when the lists were built
-        dt: scalar,
-        skin_half: scalar,  # skin / 2: lists stale beyond this displacement [<R>]
-        removal_y: scalar,
-        clog_component: int,
-        x: wp.array(dtype=vec2),  # out: committed positions
-        v_last: wp.array(dtype=vec2),  # out: last stage velocity (lagged warm start)
-        v_step: wp.array(dtype=vec2),  # in/out: the step's mean velocity (in: the previous step's)
-        reversals: wp.array(dtype=wp.int32),  # in/out: consecutive reversals of v_step, (P,)
-        reversal_speed: wp.array(dtype=scalar),  # in/out: |v_step| at the first of them, (P,) [<R>/time]
-        alive: wp.array(dtype=wp.int32),  # in/out
-        exited: wp.array(dtype=wp.int32),  # in/out
-        exit_time: wp.array(dtype=wp.float64),  # in/out
-        part_vmax: wp.array(dtype=scalar),  # out: clog metric / g above the exit, else 0, (P,)
-        part_vymax: wp.array(dtype=scalar),  # out: |v_y| / g above the exit, else 0, (P,)
-        part_in_hopper: wp.array(dtype=scalar),  # out: 1 if not yet out, else 0, (P,)
-        trial_unstable: wp.array(dtype=wp.int32),  # out
-        chunk_vmax: wp.array(dtype=scalar),  # out: (1,) max speed over the chunk
-        stale: wp.array(dtype=wp.int32),  # out: (1,) some list went stale
+        trial_slot: wp.array(dtype=wp.int32),  # (P,)
+        trial_running: wp.array(dtype=wp.int32),  # (T,)
+        trial_g: wp.array(dtype=scalar),  # (T,)
+        e: StepEnd,
     ):
         i = wp.tid()
         t = trial_slot[i]
-        if alive[i] == 0 or trial_running[t] == 0:
+        if e.alive[i] == 0 or trial_running[t] == 0:
             return
-        commit_particle(i, t, x_new[i], ksum[i], v_stage[i], radius, trial_status, trial_time, trial_g[t], x_ref, dt, skin_half,
-                        removal_y, clog_component, x, v_last, v_step, reversals, reversal_speed, alive, exited, exit_time,
-                        part_vmax, part_vymax, part_in_hopper, trial_unstable, chunk_vmax, stale)  # fmt: skip
+        commit_particle(i, t, x_new[i], ksum[i], v_stage[i], trial_g[t], e)
 
     @wp.kernel(launch_bounds=LAST_STAGE_LAUNCH_BOUNDS)
     def lagged_last_stage(
@@ -257,56 +232,29 @@ def integrate_kernels(scalar):
         nbr: wp.array2d(dtype=wp.int32),
         nbr_count: wp.array(dtype=wp.int32),
         trial_running: wp.array(dtype=wp.int32),  # (T,)
+        trial_g: wp.array(dtype=scalar),  # (T,)
         trial_exit_half: wp.array(dtype=scalar),  # (T,)
         trial_floor: wp.array(dtype=wp.int32),  # (T,)
         ksum: wp.array(dtype=vec2),  # in: sum of b_s k_s over the earlier stages, (P,)
         b_stage: scalar,
-        first: int,  # 1 if this is the only stage: no earlier sum to add (unused while Euler is never fused)
-        # the rest as finalize_step's (x: in, positions at the start of the step; out, committed)
-        radius: wp.array(dtype=scalar),
-        trial_status: wp.array(dtype=wp.int32),
-        trial_time: wp.array(dtype=wp.float64),
-        trial_g: wp.array(dtype=scalar),
-        x_ref: wp.array(dtype=vec2),
-        dt: scalar,
-        skin_half: scalar,
-        removal_y: scalar,
-        clog_component: int,
-        x: wp.array(dtype=vec2),
-        v_last: wp.array(dtype=vec2),
-        v_step: wp.array(dtype=vec2),
-        reversals: wp.array(dtype=wp.int32),
-        reversal_speed: wp.array(dtype=scalar),
-        alive: wp.array(dtype=wp.int32),
-        exited: wp.array(dtype=wp.int32),
-        exit_time: wp.array(dtype=wp.float64),
-        part_vmax: wp.array(dtype=scalar),
-        part_vymax: wp.array(dtype=scalar),
-        part_in_hopper: wp.array(dtype=scalar),
-        trial_unstable: wp.array(dtype=wp.int32),
-        chunk_vmax: wp.array(dtype=scalar),
-        stale: wp.array(dtype=wp.int32),
+        e: StepEnd,  # e.x: in, positions at the start of the step; out, the committed ones
     ):
         """The lagged solver's last RK stage and finalize_step in one pass: the
         stage's velocity, the step's result x0 + dt sum_s b_s k_s, and its commit,
         without storing the stage's positions, velocities and sum for a second
         kernel to read back (the same arithmetic as lagged_stage + finalize_step,
-        bit for bit).  Safe in place when x_in and v_nbr are other arrays than x and
-        v_last (methods of two stages or more): the gather reads x_in and v_nbr, and
-        x (x0, then the committed positions) only at particle i."""
+        bit for bit).  For methods of two stages or more only: then x_in and v_nbr
+        are other arrays than e.x and e.v_last, and the gather reads e.x only at
+        particle i, so committing in place is safe."""
         i = wp.tid()
         t = trial_slot[i]
-        if alive[i] == 0 or trial_running[t] == 0:
+        if e.alive[i] == 0 or trial_running[t] == 0:
             return
         g = trial_g[t]
-        force, diag, vsum = gather(i, x_in, v_nbr, radius, nbr, nbr_count, g, trial_exit_half[t], trial_floor[t], m)
+        force, diag, vsum = gather(i, x_in, v_nbr, e.radius, nbr, nbr_count, g, trial_exit_half[t], trial_floor[t], m)
         v = (force + vsum) / diag
-        ks = b_stage * v
-        if first == 0:
-            ks = ksum[i] + ks
-        commit_particle(i, t, x[i] + dt * ks, ks, v, radius, trial_status, trial_time, g, x_ref, dt, skin_half,
-                        removal_y, clog_component, x, v_last, v_step, reversals, reversal_speed, alive, exited, exit_time,
-                        part_vmax, part_vymax, part_in_hopper, trial_unstable, chunk_vmax, stale)  # fmt: skip
+        ks = ksum[i] + b_stage * v
+        commit_particle(i, t, e.x[i] + e.dt * ks, ks, v, g, e)
 
     @wp.kernel
     def update_trials(
@@ -386,4 +334,4 @@ def integrate_kernels(scalar):
         wp.tile_store(trial_vmax, vmax, offset=t)
         wp.tile_store(trial_vymax, vymax, offset=t)
 
-    return SimpleNamespace(finalize_step=finalize_step, lagged_last_stage=lagged_last_stage, reduce_trials=reduce_trials, update_trials=update_trials)
+    return SimpleNamespace(StepEnd=StepEnd, finalize_step=finalize_step, lagged_last_stage=lagged_last_stage, reduce_trials=reduce_trials, update_trials=update_trials)
