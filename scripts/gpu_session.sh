@@ -124,7 +124,9 @@ sitting6)
     [ -d "$v" ] && STEPS=1000 bash "$SELF" variant "$v" 45
     tar czf "$OUT/bench.tgz" -C /tmp camp
   done
-  timeout 100 python3 scripts/gpu_suite.py "$CAMP/suite" --quick --only=bandwidth_probe,chunk_profile 2>&1 | tail -n 20
+  # per-kernel times (a few seconds); chunk_profile apart: it did not finish in 100 s (session 7)
+  timeout 60 python3 scripts/gpu_suite.py "$CAMP/suite" --quick --only=bandwidth_probe 2>&1 | tail -n 20
+  [ $((limit - SECONDS)) -gt 300 ] && timeout 120 python3 scripts/gpu_suite.py "$CAMP/suite_chunks" --quick --only=chunk_profile 2>&1 | tail -n 20
   [ -d /tmp/sitequad ] && PYTHONPATH=/tmp/sitequad:/tmp/warp-site timeout 40 \
     python3 scripts/gpu_suite.py "$CAMP/suite_quad" --quick --only=bandwidth_probe 2>&1 | tail -n 8
   tar czf "$OUT/bench.tgz" -C /tmp camp
