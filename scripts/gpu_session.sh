@@ -33,7 +33,7 @@ HOP=${HOP:-/tmp/site/bin/hopper}
 case "${1:-}" in
 setup)
   set -e
-  bash .warp4/install.sh
+  bash .warp0/install.sh
   python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/site .whl/*.whl
   mkdir -p /tmp/wcache && { [ -d .wcache ] && cp -r .wcache/. /tmp/wcache/ || true; }
   cat > /tmp/hopper-env.sh <<EOF
@@ -120,7 +120,7 @@ sitting6)
   # times and chunk profile, then campaigns5 until the end; bench.tgz in $OUT after each bench
   limit=${2:-560}
   bash "$SELF" setup || exit 1
-  for v in ${VARIANTS:-.whl .whlv/fusedlb3 .whlv/lb4 .whl .whlv/unfused}; do
+  for v in ${VARIANTS:-.whl .whlv/stageonly .whlv/lastonly .whlv/unfused .whl .whlv/stageonly}; do
     [ -d "$v" ] && STEPS=1000 bash "$SELF" variant "$v" 45
     tar czf "$OUT/bench.tgz" -C /tmp camp
   done
