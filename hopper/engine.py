@@ -15,6 +15,7 @@ rolled back and rerun shorter, so the lists are always valid.
 from __future__ import annotations
 
 import math
+import os
 import time
 from dataclasses import dataclass
 from typing import Callable, Sequence
@@ -23,6 +24,7 @@ import numpy as np
 import warp as wp
 
 from hopper.config import ConfigError, SimConfig, validate
+from hopper.kernels.block import block_dim_for, block_kernels
 from hopper.kernels.forces import WALL_INVERSE, WALL_LINEAR, force_functions
 from hopper.kernels.integrate import (
     CHATTER,
@@ -50,6 +52,13 @@ CHUNK_REACH = 0.2
 """A chunk is sized so that the fastest particle of the last chunk would cover
 this fraction of the skin in it: a list goes stale at skin/2, and a stale chunk
 is rolled back and redone 4x shorter."""
+
+BLOCK_STEPS = os.environ.get("HOPPER_BLOCK_STEPS", "1") != "0"
+"""Run the lagged solver's explicit RK methods of >= 2 stages as one block-per-trial
+launch per chunk (kernels/block.py) instead of seven per-particle launches a step.
+Bit-identical either way on the CPU (tests/test_engine.py); False (or the
+environment's HOPPER_BLOCK_STEPS=0, for A/B runs) keeps the per-particle path, which
+the exact and implicit solvers, and Euler, always take."""
 
 
 @dataclass(frozen=True)
@@ -208,6 +217,7 @@ class Simulation:
             self._setup_scratch()
         self.wall_time = 0.0
         self._step_graph = None
+        self._block_args = None  # lagged_block_steps' arguments but n_steps (built at first use)
         if save_every is not None and save_every < 1:
             raise ConfigError(f"save_every must be a positive number of steps, got {save_every}")
         self.save_every = save_every
@@ -215,6 +225,8 @@ class Simulation:
         self._frame_steps: list[list[int]] = [[] for _ in self.trials]
         self._reported = np.zeros(len(self.trials), dtype=bool)  # handed to on_finished
         self._chunk = 1  # steps per chunk (between list rebuilds and host checks); grows to MAX_CHUNK_STEPS
+        num = config.numerics
+        self.block_steps = BLOCK_STEPS and num.solver == "lagged" and num.integrator != "implicit" and self.tableau.stages > 1
         self._snapshot: dict | None = None  # roll-back buffers, allocated once
 
     # -- set-up -------------------------------------------------------------------
@@ -240,8 +252,12 @@ class Simulation:
         st, S, dev = self.state, self.scalar, self.device
         vec2 = self.ff.vec2
         P, T = st.P, st.T
-        self.xbuf = [wp.zeros(P, dtype=vec2) for _ in range(2)]
-        self.vbuf = [wp.zeros(P, dtype=vec2) for _ in range(2)]
+        # stage positions / velocities, ping-pong rows (2, P): the block kernel indexes
+        # the rows, the per-particle stages take them as two arrays
+        self.x_stage = wp.zeros((2, P), dtype=vec2)
+        self.v_stage = wp.zeros((2, P), dtype=vec2)
+        self.xbuf = [self.x_stage[0], self.x_stage[1]]
+        self.vbuf = [self.v_stage[0], self.v_stage[1]]
         self.ksum = wp.zeros(P, dtype=vec2)
         self.x_ref = wp.zeros(P, dtype=vec2)
         self.points = wp.zeros(P, dtype=wp.vec3)
@@ -301,6 +317,7 @@ class Simulation:
             self.max_nbr = longest + 8
             self.nbr = wp.zeros((st.P, self.max_nbr), dtype=wp.int32, device=self.device)
             self._step_graph = None  # the captured step holds the old list's pointer
+            self._block_args = None
 
     # -- one step -------------------------------------------------------------------
     def _stage_buffers(self, s: int):
@@ -500,14 +517,39 @@ class Simulation:
             outputs=[self.trial_in_hopper, self.trial_vmax, self.trial_vymax],
             block_dim=REDUCE_TILE,
         )
-        wp.launch(
-            self.k_int.update_trials,
-            dim=st.T,
-            inputs=[float(num.dt), self.tableau.stages, S(pr.settle_speed), S(pr.clog_speed), st.trial_max_time,
-                    st.trial_max_settle, self.trial_vmax, self.trial_vymax, self.trial_in_hopper, self.trial_unstable],
-            outputs=[st.trial_status, st.trial_running, st.trial_floor, st.trial_time, st.trial_settle_time,
-                     st.trial_steps, st.trial_evals, st.trial_remaining],
-        )  # fmt: skip
+        wp.launch(self.k_int.update_trials, dim=st.T, inputs=[self._trial_update()])
+
+    def _trial_update(self):
+        """The per-trial state machine's arrays and constants (kernels/integrate.py TrialUpdate)."""
+        st, S = self.state, self.scalar
+        num, pr = self.config.numerics, self.config.protocol
+        u = self.k_int.TrialUpdate()
+        u.dt, u.n_stages = float(num.dt), self.tableau.stages
+        u.settle_speed, u.clog_speed = S(pr.settle_speed), S(pr.clog_speed)
+        for name in ("trial_max_time", "trial_max_settle", "trial_status", "trial_running", "trial_floor", "trial_time",
+                     "trial_settle_time", "trial_steps", "trial_evals", "trial_remaining"):  # fmt: skip
+            setattr(u, name, getattr(st, name))
+        for name in ("trial_vmax", "trial_vymax", "trial_in_hopper", "trial_unstable"):
+            setattr(u, name, getattr(self, name))
+        return u
+
+    def launch_steps(self, n: int) -> None:
+        """n steps of every running trial: one block-per-trial launch (block_steps),
+        else n replays of the captured step."""
+        if not self.block_steps:
+            for _ in range(n):
+                self.launch_step()
+            return
+        st, tab = self.state, self.tableau
+        bd = 1 if self.device.is_cpu else block_dim_for(st.N)
+        if self._block_args is None:
+            S = self.scalar
+            a_next = [tab.a[s + 1] if s + 1 < tab.stages else 0.0 for s in range(tab.stages)]
+            self._block_args = [
+                self.model, self._step_end(), self._trial_update(), self.x_stage, self.v_stage, self.ksum, self.nbr, self.nbr_count, st.trial_g, st.trial_exit_half,
+                wp.array(a_next, dtype=S), wp.array(list(tab.b), dtype=S), tab.stages, st.N,
+            ]  # fmt: skip
+        wp.launch_tiled(block_kernels(self.scalar, bd), dim=[st.T], inputs=[*self._block_args, n], block_dim=bd)
 
     # -- diagnostics (tests, analysis of states) -----------------------------------------
     def force_and_diagonal(self) -> tuple[np.ndarray, np.ndarray]:
@@ -574,8 +616,7 @@ class Simulation:
                 n = chunk if max_steps is None else min(chunk, max_steps - done_steps)
                 if self.save_every is not None:
                     n = min(n, self.save_every - done_steps % self.save_every)
-                for _ in range(n):
-                    self.launch_step()
+                self.launch_steps(n)
                 stale = bool(self.stale.numpy()[0])
                 if stale and snap is not None:
                     self.state.restore(snap)

@@ -143,7 +143,8 @@ def integrate_kernels(scalar):
         """End of step for running particle i of trial t (gravity g): commit the
         step's result positions p and mean velocity ve (= sum_s b_s k_s), keep the
         last stage's velocity vs, test chatter and blow-up, mark exits and removals,
-        and write the per-particle values that reduce_trials reduces."""
+        and write (and return) the per-particle values that reduce_trials reduces:
+        in the hopper (0 or 1), clog metric / g, |v_y| / g."""
         ve_old = e.v_step[i]
         e.x[i] = p
         e.v_last[i] = vs
@@ -206,6 +207,30 @@ def integrate_kernels(scalar):
         d = p - e.x_ref[i]
         if wp.dot(d, d) > e.skin_half * e.skin_half:
             e.stale[0] = 1
+        return in_hopper, metric, vy
+
+    @wp.func
+    def lagged_last_row(
+        i: int,
+        t: int,
+        m: Model,
+        x_in: wp.array(dtype=vec2),
+        v_nbr: wp.array(dtype=vec2),
+        nbr: wp.array2d(dtype=wp.int32),
+        nbr_count: wp.array(dtype=wp.int32),
+        g: scalar,
+        exit_half: scalar,
+        floor_on: int,
+        ksum: wp.array(dtype=vec2),
+        b_stage: scalar,
+        e: StepEnd,
+    ):
+        """The lagged solver's last RK stage of running particle i and its commit
+        (lagged_last_stage's body, shared with kernels/block.py)."""
+        force, diag, vsum = gather(i, x_in, v_nbr, e.radius, nbr, nbr_count, g, exit_half, floor_on, m)
+        v = (force + vsum) / diag
+        ks = ksum[i] + b_stage * v
+        return commit_particle(i, t, e.x[i] + e.dt * ks, ks, v, g, e)
 
     @wp.kernel
     def finalize_step(
@@ -250,63 +275,69 @@ def integrate_kernels(scalar):
         t = trial_slot[i]
         if e.alive[i] == 0 or trial_running[t] == 0:
             return
-        g = trial_g[t]
-        force, diag, vsum = gather(i, x_in, v_nbr, e.radius, nbr, nbr_count, g, trial_exit_half[t], trial_floor[t], m)
-        v = (force + vsum) / diag
-        ks = ksum[i] + b_stage * v
-        commit_particle(i, t, e.x[i] + e.dt * ks, ks, v, g, e)
+        lagged_last_row(i, t, m, x_in, v_nbr, nbr, nbr_count, trial_g[t], trial_exit_half[t], trial_floor[t], ksum, b_stage, e)
 
-    @wp.kernel
-    def update_trials(
-        dt: wp.float64,
-        n_stages: int,
-        settle_speed: scalar,
-        clog_speed: scalar,
-        trial_max_time: wp.array(dtype=wp.float64),
-        trial_max_settle: wp.array(dtype=wp.float64),
-        trial_vmax: wp.array(dtype=scalar),  # in: max clog metric / g above the exit
-        trial_vymax: wp.array(dtype=scalar),  # in: max |v_y| / g above the exit
-        trial_in_hopper: wp.array(dtype=scalar),  # in: particles not yet out (an exact count)
-        trial_unstable: wp.array(dtype=wp.int32),
-        trial_status: wp.array(dtype=wp.int32),  # in/out
-        trial_running: wp.array(dtype=wp.int32),  # out
-        trial_floor: wp.array(dtype=wp.int32),  # out
-        trial_time: wp.array(dtype=wp.float64),  # in/out: time since opening
-        trial_settle_time: wp.array(dtype=wp.float64),  # in/out
-        trial_steps: wp.array(dtype=wp.int64),  # in/out
-        trial_evals: wp.array(dtype=wp.int64),  # in/out
-        trial_remaining: wp.array(dtype=wp.int32),  # out: particles in the hopper
-    ):
-        t = wp.tid()
-        status = trial_status[t]
+    @wp.struct
+    class TrialUpdate:
+        """The per-trial state machine's constants and (T,) arrays (update_trial)."""
+
+        dt: wp.float64
+        n_stages: int
+        settle_speed: scalar  # [g]
+        clog_speed: scalar  # [g]
+        trial_max_time: wp.array(dtype=wp.float64)
+        trial_max_settle: wp.array(dtype=wp.float64)
+        trial_vmax: wp.array(dtype=scalar)  # in: max clog metric / g above the exit
+        trial_vymax: wp.array(dtype=scalar)  # in: max |v_y| / g above the exit
+        trial_in_hopper: wp.array(dtype=scalar)  # in: particles not yet out (an exact count)
+        trial_unstable: wp.array(dtype=wp.int32)
+        trial_status: wp.array(dtype=wp.int32)  # in/out
+        trial_running: wp.array(dtype=wp.int32)  # out
+        trial_floor: wp.array(dtype=wp.int32)  # out
+        trial_time: wp.array(dtype=wp.float64)  # in/out: time since opening
+        trial_settle_time: wp.array(dtype=wp.float64)  # in/out
+        trial_steps: wp.array(dtype=wp.int64)  # in/out
+        trial_evals: wp.array(dtype=wp.int64)  # in/out
+        trial_remaining: wp.array(dtype=wp.int32)  # out: particles in the hopper
+
+    @wp.func
+    def update_trial(t: int, u: TrialUpdate):
+        """Trial t after a step: count it, then settle -> flow (floor removed) once
+        max |v_y| < settle_speed, flow -> drained / clogged (max metric < clog_speed)
+        / timeout, or unstable (DESIGN.md §3)."""
+        status = u.trial_status[t]
         if status > FLOWING:
             return
-        trial_steps[t] = trial_steps[t] + wp.int64(1)
-        trial_evals[t] = trial_evals[t] + wp.int64(n_stages)
-        in_hopper = wp.int32(trial_in_hopper[t])
-        trial_remaining[t] = in_hopper
-        if trial_unstable[t] != 0:
+        u.trial_steps[t] = u.trial_steps[t] + wp.int64(1)
+        u.trial_evals[t] = u.trial_evals[t] + wp.int64(u.n_stages)
+        in_hopper = wp.int32(u.trial_in_hopper[t])
+        u.trial_remaining[t] = in_hopper
+        if u.trial_unstable[t] != 0:
             status = UNSTABLE
         elif status == SETTLING:
-            st = trial_settle_time[t] + dt
-            trial_settle_time[t] = st
-            if trial_vymax[t] < settle_speed:
+            st = u.trial_settle_time[t] + u.dt
+            u.trial_settle_time[t] = st
+            if u.trial_vymax[t] < u.settle_speed:
                 status = FLOWING
-                trial_floor[t] = 0
-            elif st >= trial_max_settle[t]:
+                u.trial_floor[t] = 0
+            elif st >= u.trial_max_settle[t]:
                 status = TIMEOUT
         else:
-            tt = trial_time[t] + dt
-            trial_time[t] = tt
+            tt = u.trial_time[t] + u.dt
+            u.trial_time[t] = tt
             if in_hopper == 0:
                 status = DRAINED
-            elif trial_vmax[t] < clog_speed:
+            elif u.trial_vmax[t] < u.clog_speed:
                 status = CLOGGED
-            elif tt >= trial_max_time[t]:
+            elif tt >= u.trial_max_time[t]:
                 status = TIMEOUT
-        trial_status[t] = status
+        u.trial_status[t] = status
         if status > FLOWING:
-            trial_running[t] = 0
+            u.trial_running[t] = 0
+
+    @wp.kernel
+    def update_trials(u: TrialUpdate):
+        update_trial(wp.tid(), u)
 
     @wp.kernel
     def reduce_trials(
@@ -334,4 +365,14 @@ def integrate_kernels(scalar):
         wp.tile_store(trial_vmax, vmax, offset=t)
         wp.tile_store(trial_vymax, vymax, offset=t)
 
-    return SimpleNamespace(StepEnd=StepEnd, finalize_step=finalize_step, lagged_last_stage=lagged_last_stage, reduce_trials=reduce_trials, update_trials=update_trials)
+    return SimpleNamespace(
+        StepEnd=StepEnd,
+        TrialUpdate=TrialUpdate,
+        commit_particle=commit_particle,
+        lagged_last_row=lagged_last_row,
+        update_trial=update_trial,
+        finalize_step=finalize_step,
+        lagged_last_stage=lagged_last_stage,
+        reduce_trials=reduce_trials,
+        update_trials=update_trials,
+    )

@@ -175,6 +175,41 @@ def solve_kernels(scalar):
             return 1
         return 0
 
+    @wp.func
+    def rest_row(i: int, x0: wp.array(dtype=vec2), v_out: wp.array(dtype=vec2), x_out: wp.array(dtype=vec2)):
+        """A particle not computed this stage (removed, or its trial ended): at rest where it is."""
+        v_out[i] = vec2(scalar(0.0), scalar(0.0))
+        x_out[i] = x0[i]
+
+    @wp.func
+    def lagged_row(
+        i: int,
+        m: Model,
+        x_in: wp.array(dtype=vec2),
+        v_nbr: wp.array(dtype=vec2),
+        x0: wp.array(dtype=vec2),
+        radius: wp.array(dtype=scalar),
+        nbr: wp.array2d(dtype=wp.int32),
+        nbr_count: wp.array(dtype=wp.int32),
+        g: scalar,
+        exit_half: scalar,
+        floor_on: int,
+        dt: scalar,
+        a_next: scalar,
+        b_stage: scalar,
+        first: int,
+        last: int,
+        v_out: wp.array(dtype=vec2),
+        ksum: wp.array(dtype=vec2),
+        x_out: wp.array(dtype=vec2),
+    ):
+        """One lagged RK stage of running particle i (lagged_stage's body, shared
+        with the per-trial block kernel of kernels/block.py)."""
+        force, diag, vsum = gather(i, x_in, v_nbr, radius, nbr, nbr_count, g, exit_half, floor_on, m)
+        v = (force + vsum) / diag
+        v_out[i] = v
+        advance(i, v, x0, ksum, x_out, dt, a_next, b_stage, first, last)
+
     @wp.kernel(launch_bounds=STAGE_LAUNCH_BOUNDS)
     def lagged_stage(
         m: Model,
@@ -201,14 +236,11 @@ def solve_kernels(scalar):
     ):
         i = wp.tid()
         if skip(i, alive, trial_slot, trial_running) != 0:
-            v_out[i] = vec2(scalar(0.0), scalar(0.0))
-            x_out[i] = x0[i]
+            rest_row(i, x0, v_out, x_out)
             return
         t = trial_slot[i]
-        force, diag, vsum = gather(i, x_in, v_nbr, radius, nbr, nbr_count, trial_g[t], trial_exit_half[t], trial_floor[t], m)
-        v = (force + vsum) / diag
-        v_out[i] = v
-        advance(i, v, x0, ksum, x_out, dt, a_next, b_stage, first, last)
+        lagged_row(i, m, x_in, v_nbr, x0, radius, nbr, nbr_count, trial_g[t], trial_exit_half[t], trial_floor[t],
+                   dt, a_next, b_stage, first, last, v_out, ksum, x_out)  # fmt: skip
 
     @wp.kernel
     def cg_begin(
@@ -478,6 +510,8 @@ def solve_kernels(scalar):
 
     return SimpleNamespace(
         gather=gather,
+        lagged_row=lagged_row,
+        rest_row=rest_row,
         lagged_stage=lagged_stage,
         cg_begin=cg_begin,
         cg_begin_trials=cg_begin_trials,

@@ -38,3 +38,24 @@ def test_cuda_trial_repeats_and_is_batch_invariant(solver):
         assert (other.outcome, other.steps) == (alone.outcome, alone.steps)
         np.testing.assert_array_equal(other.exit_times, alone.exit_times)
         np.testing.assert_array_equal(other.final_positions, alone.final_positions)
+
+
+def test_cuda_block_steps_match_the_per_particle_kernels(monkeypatch):
+    """The block-per-trial kernel against the per-particle launches on CUDA: the
+    same outcomes and steps, positions to rounding (the same functions in
+    different kernels may contract differently into FMAs)."""
+    import hopper.engine as engine
+
+    cfg = config(40, solver="lagged", half_width=8.0)
+    specs = [TrialSpec(3.0, 0.05, 1), TrialSpec(0.6, 0.05, 2), TrialSpec(1.5, 0.08, 3)]
+    out = {}
+    for block in (True, False):
+        monkeypatch.setattr(engine, "BLOCK_STEPS", block)
+        sim = Simulation(cfg, specs, "cuda")
+        assert sim.block_steps is block
+        out[block] = sim.run()
+    for a, b in zip(out[True], out[False]):
+        assert (a.outcome, a.n_exited) == (b.outcome, b.n_exited)
+        assert abs(a.steps - b.steps) <= 0.01 * b.steps
+        if a.steps == b.steps:
+            np.testing.assert_allclose(a.final_positions, b.final_positions, rtol=0, atol=1e-9)

@@ -140,3 +140,25 @@ def test_trials_are_handed_over_as_they_end(small):
         assert (early.outcome, early.steps, early.n_remaining) == (r.outcome, r.steps, r.n_remaining)
         np.testing.assert_array_equal(early.final_positions, r.final_positions)
         np.testing.assert_array_equal(early.exit_times, r.exit_times)
+
+
+@pytest.mark.parametrize("integrator", ["rk4", "heun"])
+def test_block_per_trial_steps_match_the_per_particle_kernels_bit_for_bit(integrator, monkeypatch):
+    """kernels/block.py runs whole chunks with one block per trial; the per-particle
+    kernels run each stage as a launch.  Same functions, same order: the same
+    trials to the last bit (a drain, a clog and a third trial ending mid-chunk)."""
+    import hopper.engine as engine
+
+    cfg = replace(config(40, solver="lagged", integrator=integrator, half_width=8.0))
+    specs = [TrialSpec(3.0, G, 1), TrialSpec(0.6, G, 2), TrialSpec(1.5, 0.08, 3)]
+    results = {}
+    for block in (True, False):
+        monkeypatch.setattr(engine, "BLOCK_STEPS", block)
+        sim = Simulation(cfg, specs, "cpu")
+        assert sim.block_steps is block
+        results[block] = sim.run()
+    assert {r.outcome for r in results[True]} >= {"drained", "clogged"}
+    for a, b in zip(results[True], results[False]):
+        assert (a.outcome, a.steps, a.n_exited) == (b.outcome, b.steps, b.n_exited)
+        np.testing.assert_array_equal(a.exit_times, b.exit_times)
+        np.testing.assert_array_equal(a.final_positions, b.final_positions)
