@@ -29,10 +29,10 @@ for name in ("hopper.kernels.integrate", "hopper.kernels.neighbors", "hopper.ker
         for path in wp.compile_aot_module(name, arch=arch, use_ptx=use_ptx):
             print(path)
 # the block-per-trial step kernel: a module of its own, built per block size
-from hopper.kernels.block import block_dim_for, block_kernels  # noqa: E402
+from hopper.kernels.block import BLOCK_DIMS, block_kernels  # noqa: E402
 
-for n in (800, 200):
-    module = block_kernels(wp.float64, block_dim_for(n)).module
+for block_dim in BLOCK_DIMS:  # every size a launch may choose (N = 800: 160; tests' small scenes: others)
+    module = block_kernels(wp.float64, block_dim).module
     for use_ptx in (False, True):
         for path in wp.compile_aot_module(module, arch=arch, use_ptx=use_ptx):
             print(path)
