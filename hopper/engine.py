@@ -53,12 +53,27 @@ CHUNK_REACH = 0.2
 this fraction of the skin in it: a list goes stale at skin/2, and a stale chunk
 is rolled back and redone 4x shorter."""
 
-BLOCK_STEPS = os.environ.get("HOPPER_BLOCK_STEPS", "1") != "0"
-"""Run the lagged solver's explicit RK methods of >= 2 stages as one block-per-trial
-launch per chunk (kernels/block.py) instead of seven per-particle launches a step.
-Bit-identical either way on the CPU (tests/test_engine.py); False (or the
-environment's HOPPER_BLOCK_STEPS=0, for A/B runs) keeps the per-particle path, which
-the exact and implicit solvers, and Euler, always take."""
+BLOCK_STEPS = os.environ.get("HOPPER_BLOCK_STEPS", "auto")
+"""Whether the lagged solver's explicit RK methods of >= 2 stages run as one
+block-per-trial launch per chunk (kernels/block.py) instead of seven per-particle
+launches a step.  Bit-identical either way on the CPU (tests/test_engine.py).
+"auto": on the CPU always; on CUDA when the batch has at least BLOCK_MIN_WAVES
+trials per SM (one block per trial: a few trials of many particles would leave
+most SMs idle).  "1": always, "0": never (the environment's HOPPER_BLOCK_STEPS,
+for A/B runs).  The exact and implicit solvers, and Euler, take the per-particle
+path."""
+BLOCK_MIN_WAVES = 2
+"""Trials per SM from which "auto" takes the block path on CUDA."""
+
+
+def use_block_steps(device: wp.context.Device, n_trials: int, mode: str | bool | None = None) -> bool:
+    """The BLOCK_STEPS decision for a batch of n_trials on device."""
+    mode = str(BLOCK_STEPS if mode is None else mode).lower()
+    if mode in ("0", "false", "no", "off"):
+        return False
+    if mode in ("1", "true", "yes", "on"):
+        return True
+    return device.is_cpu or n_trials >= BLOCK_MIN_WAVES * device.sm_count
 
 
 @dataclass(frozen=True)
@@ -226,7 +241,8 @@ class Simulation:
         self._reported = np.zeros(len(self.trials), dtype=bool)  # handed to on_finished
         self._chunk = 1  # steps per chunk (between list rebuilds and host checks); grows to MAX_CHUNK_STEPS
         num = config.numerics
-        self.block_steps = BLOCK_STEPS and num.solver == "lagged" and num.integrator != "implicit" and self.tableau.stages > 1
+        self.block_steps = (num.solver == "lagged" and num.integrator != "implicit" and self.tableau.stages > 1
+                            and use_block_steps(self.device, len(self.trials)))  # fmt: skip
         self._snapshot: dict | None = None  # roll-back buffers, allocated once
 
     # -- set-up -------------------------------------------------------------------

@@ -50,7 +50,7 @@ def test_cuda_block_steps_match_the_per_particle_kernels(monkeypatch):
     specs = [TrialSpec(3.0, 0.05, 1), TrialSpec(0.6, 0.05, 2), TrialSpec(1.5, 0.08, 3)]
     out = {}
     for block in (True, False):
-        monkeypatch.setattr(engine, "BLOCK_STEPS", block)
+        monkeypatch.setattr(engine, "BLOCK_STEPS", "1" if block else "0")
         sim = Simulation(cfg, specs, "cuda")
         assert sim.block_steps is block
         out[block] = sim.run()

@@ -153,7 +153,7 @@ def test_block_per_trial_steps_match_the_per_particle_kernels_bit_for_bit(integr
     specs = [TrialSpec(3.0, G, 1), TrialSpec(0.6, G, 2), TrialSpec(1.5, 0.08, 3)]
     results = {}
     for block in (True, False):
-        monkeypatch.setattr(engine, "BLOCK_STEPS", block)
+        monkeypatch.setattr(engine, "BLOCK_STEPS", "1" if block else "0")
         sim = Simulation(cfg, specs, "cpu")
         assert sim.block_steps is block
         results[block] = sim.run()
@@ -162,3 +162,15 @@ def test_block_per_trial_steps_match_the_per_particle_kernels_bit_for_bit(integr
         assert (a.outcome, a.steps, a.n_exited) == (b.outcome, b.steps, b.n_exited)
         np.testing.assert_array_equal(a.exit_times, b.exit_times)
         np.testing.assert_array_equal(a.final_positions, b.final_positions)
+
+
+def test_block_steps_auto_takes_the_block_path_only_with_trials_enough_for_every_sm():
+    from types import SimpleNamespace
+
+    from hopper.engine import BLOCK_MIN_WAVES, use_block_steps
+
+    h100 = SimpleNamespace(is_cpu=False, sm_count=132)
+    assert use_block_steps(h100, 1024, "auto") and use_block_steps(h100, BLOCK_MIN_WAVES * 132, "auto")
+    assert not use_block_steps(h100, 16, "auto")  # a few trials: per-particle launches fill the GPU
+    assert use_block_steps(SimpleNamespace(is_cpu=True, sm_count=0), 1, "auto")
+    assert use_block_steps(h100, 16, "1") and not use_block_steps(h100, 4096, "0")
