@@ -13,6 +13,8 @@
 #                                           200 particles at g = 1e-3 with the implicit method (dt 10)
 #   bash scripts/gpu_session.sh campaigns5  800 particles at g = 1e-3 and 3e-3 (implicit, 60 trials per w/d)
 #   bash scripts/gpu_session.sh sitting6 S  stage-variant A/B (VARIANTS: wheel folders), kernel times, then campaigns5
+#   bash scripts/gpu_session.sh sitting8 S  block-per-trial A/B (VARIANTS: WHEEL[:ENV]), CUDA tests, then campaigns8
+#   bash scripts/gpu_session.sh campaigns8  Fig. 5 at 800 particles (1,000 trials per w/d) beside campaigns5
 #   bash scripts/gpu_session.sh more NAME W G DT  one more implicit 200-particle sweep (100 trials per w/d)
 #   bash scripts/gpu_session.sh wait S      wait up to S seconds (less if all campaigns end), then snapshot
 #   bash scripts/gpu_session.sh ckpt        (a call carrying .ckpt) stash mid-trial checkpoints for campaigns5
@@ -76,7 +78,7 @@ base)
 variant)
   # variant DIR [SECONDS [SOLVERS]]: bench speed (1024 x 800, lagged unless SOLVERS) of the wheel in DIR,
   # e.g. a build of this tree with one constant changed (its kernels in .wcache too)
-  name=$(basename "$2") stamp=$(date +%H%M%S)  # each run its own files (a variant may run twice)
+  name=$(basename "$2")${TAG:-} stamp=$(date +%H%M%S)  # each run its own files (a variant may run twice)
   python3 -m pip install -q --no-index --no-deps --no-compile --target "/tmp/site$name" "$2"/*.whl
   (cd /tmp && PYTHONPATH="/tmp/site$name:/tmp/warp-site" timeout "${3:-120}" "/tmp/site$name/bin/hopper" bench speed --device cuda \
      --particles 800 --trials 1024 --solvers "${4:-lagged}" --steps "${STEPS:-200}" --out "$CAMP/bench${name}_$stamp") 2>&1 | tail -n 12 | tee "$CAMP/bench${name}_$stamp.log"
@@ -134,6 +136,37 @@ sitting6)
   [ $((limit - SECONDS)) -gt 150 ] || exit 0
   bash "$SELF" campaigns5
   bash "$SELF" wait $((limit - SECONDS - 20))
+  ;;
+sitting8)
+  # sitting8 [SECONDS]: session 8's plan (docs/gpu.md), ending within SECONDS of its start: the
+  # block-per-trial A/B at 1024 x 800 (WHEEL[:ENV] entries of VARIANTS), the CUDA tests (block
+  # against per-particle on CUDA among them), then campaigns8 until the end
+  limit=${2:-560}
+  bash "$SELF" setup || exit 1
+  for v in ${VARIANTS:-.whl .whl:HOPPER_BLOCK_STEPS=0 .whlv/block80 .whlv/blocknone .whlv/stageonly:HOPPER_BLOCK_STEPS=0 .whl .whl:HOPPER_BLOCK_STEPS=0}; do
+    dir=${v%%:*} envv=
+    [ "$dir" != "$v" ] && envv=${v#*:}
+    [ -d "$dir" ] && env $envv TAG="${envv:+_staged}" STEPS=1000 bash "$SELF" variant "$dir" 45
+    tar czf "$OUT/bench.tgz" -C /tmp camp
+  done
+  timeout 150 bash "$SELF" tests | tail -n 5
+  tar czf "$OUT/bench.tgz" -C /tmp camp
+  [ $((limit - SECONDS)) -gt 150 ] || exit 0
+  bash "$SELF" campaigns8
+  bash "$SELF" wait $((limit - SECONDS - 20))
+  ;;
+campaigns8)
+  # Fig. 5 at the paper's scene (g = 1e-2, w/d 1.25, 1.6, 1.8; 1,000 trials each, lagged RK4
+  # dt 0.1: the block path), beside campaigns5 (800 particles at g = 1e-3 and 3e-3, implicit)
+  for n in gpu_N800_fig5; do
+    if [ ! -e "$CAMP/$n.h5" ] && [ -e "$ROOT/archive/in_progress/$n.h5" ]; then
+      cp -r "$ROOT/archive/in_progress/$n.h5" "$ROOT/archive/in_progress/$n.h5.shards" "$CAMP/"
+    fi
+  done
+  (cd "$CAMP" && setsid nohup bash -c "
+    $HOP sweep --device cuda --solver lagged --resume --w-over-d 1.25,1.6,1.8 --g 1e-2 --trials 1000 --seed 2040 --out $CAMP/gpu_N800_fig5.h5
+  " > "$CAMP/queue_fig5.log" 2>&1 < /dev/null &)
+  bash "$SELF" campaigns5
   ;;
 more)
   # more NAME W_OVER_D G DT: 200 particles, implicit, 100 trials per w/d, seed from NAME
