@@ -156,16 +156,22 @@ sitting8)
   bash "$SELF" wait $((limit - SECONDS - 20))
   ;;
 campaigns8)
-  # Fig. 5 at the paper's scene (g = 1e-2, w/d 1.25, 1.6, 1.8; 1,000 trials each, lagged RK4
-  # dt 0.1: the block path), beside campaigns5 (800 particles at g = 1e-3 and 3e-3, implicit)
-  for n in gpu_N800_fig5; do
+  # Fig. 5 at the paper's scene (g = 1e-2, lagged RK4 dt 0.1: the block path), 1,000 trials
+  # per w/d, one archive per w/d: 1.25 (quick clogs) then 1.8 in one queue, 1.6 in another,
+  # beside campaigns5 (800 particles at g = 1e-3 and 3e-3, implicit)
+  for n in gpu_N800_fig5_w1.25 gpu_N800_fig5_w1.6 gpu_N800_fig5_w1.8; do
     if [ ! -e "$CAMP/$n.h5" ] && [ -e "$ROOT/archive/in_progress/$n.h5" ]; then
       cp -r "$ROOT/archive/in_progress/$n.h5" "$ROOT/archive/in_progress/$n.h5.shards" "$CAMP/"
     fi
   done
+  fig5="$HOP sweep --device cuda --solver lagged --resume --g 1e-2 --trials 1000"
   (cd "$CAMP" && setsid nohup bash -c "
-    $HOP sweep --device cuda --solver lagged --resume --w-over-d 1.25,1.6,1.8 --g 1e-2 --trials 1000 --seed 2040 --out $CAMP/gpu_N800_fig5.h5
-  " > "$CAMP/queue_fig5.log" 2>&1 < /dev/null &)
+    $fig5 --w-over-d 1.25 --seed 2041 --out $CAMP/gpu_N800_fig5_w1.25.h5
+    $fig5 --w-over-d 1.8 --seed 2043 --out $CAMP/gpu_N800_fig5_w1.8.h5
+  " > "$CAMP/queue_fig5a.log" 2>&1 < /dev/null &)
+  (cd "$CAMP" && setsid nohup bash -c "
+    $fig5 --w-over-d 1.6 --seed 2042 --out $CAMP/gpu_N800_fig5_w1.6.h5
+  " > "$CAMP/queue_fig5b.log" 2>&1 < /dev/null &)
   bash "$SELF" campaigns5
   ;;
 more)
