@@ -621,9 +621,15 @@ def test_sigkill_during_appends_never_corrupts_and_resumes(tmp_path):
     script.write_text(WRITER)
     rng = np.random.default_rng(3)
     counts = []
-    for _ in range(6):
+    for k in range(6):
         proc = subprocess.Popen([sys.executable, str(script), path, "resume", "1000000"], stdout=subprocess.PIPE, text=True)
         assert proc.stdout.readline().strip() == "ready"
+        if k == 5:
+            # the last writer lives until it has written something (a loaded machine
+            # may take longer than the random kills allow)
+            deadline = time.monotonic() + 60.0
+            while not os.path.exists(path) and time.monotonic() < deadline:
+                time.sleep(0.05)
         time.sleep(float(rng.uniform(0.05, 0.6)))
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait()
