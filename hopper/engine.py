@@ -53,15 +53,16 @@ CHUNK_REACH = 0.2
 this fraction of the skin in it: a list goes stale at skin/2, and a stale chunk
 is rolled back and redone 4x shorter."""
 
-BLOCK_STEPS = os.environ.get("HOPPER_BLOCK_STEPS", "auto")
+BLOCK_STEPS = os.environ.get("HOPPER_BLOCK_STEPS", "0")
 """Whether the lagged solver's explicit RK methods of >= 2 stages run as one
 block-per-trial launch per chunk (kernels/block.py) instead of seven per-particle
 launches a step.  Bit-identical either way on the CPU (tests/test_engine.py).
-"auto": on the CPU always; on CUDA when the batch has at least BLOCK_MIN_WAVES
-trials per SM (one block per trial: a few trials of many particles would leave
-most SMs idle).  "1": always, "0": never (the environment's HOPPER_BLOCK_STEPS,
-for A/B runs).  The exact and implicit solvers, and Euler, take the per-particle
-path."""
+"0" (the default): never — measured on an H200 at 1024 x 800 the block path ran
+1.2e9 particle-steps/s against 1.79e9 for the per-particle kernels (BENCHMARKS.md,
+session 8), and on the CPU it gained nothing beyond the noise.  "1": always.
+"auto": on the CPU, and on CUDA with at least BLOCK_MIN_WAVES trials per SM.  The
+environment's HOPPER_BLOCK_STEPS sets it (A/B runs).  The exact and implicit
+solvers, and Euler, always take the per-particle path."""
 BLOCK_MIN_WAVES = 2
 """Trials per SM from which "auto" takes the block path on CUDA."""
 

@@ -15,6 +15,12 @@ update_trial), so results are bit-identical to them; sums over a trial's
 particles are of 0/1 values, and maxima, both exact in any order.
 
 On the CPU, Warp runs a block of one thread: a trial's steps run in sequence.
+
+Opt-in (hopper/engine.py BLOCK_STEPS): on an H200 at 1024 trials x 800 particles it
+ran 1.2e9 particle-steps/s against 1.79e9 for the per-particle kernels (BENCHMARKS.md,
+session 8).  Likely why: 1024 blocks fill 6 per SM x 132 SMs = 792 slots 1.3 times,
+so a chunk's second wave runs on a mostly idle GPU; the kernel spills at 64 registers
+(148 uncapped); and a block's warps wait for its slowest at every barrier.
 """
 
 
