@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import warp as wp
 
-from helpers_sim import config, constructed, random_pile
+from helpers_sim import config, constructed, random_pile, run_both_step_paths
 from hopper.engine import Simulation, TrialSpec
 
 wp.init()
@@ -44,16 +44,7 @@ def test_cuda_block_steps_match_the_per_particle_kernels(monkeypatch):
     """The block-per-trial kernel against the per-particle launches on CUDA: the
     same outcomes and steps, positions to rounding (the same functions in
     different kernels may contract differently into FMAs)."""
-    import hopper.engine as engine
-
-    cfg = config(40, solver="lagged", half_width=8.0)
-    specs = [TrialSpec(3.0, 0.05, 1), TrialSpec(0.6, 0.05, 2), TrialSpec(1.5, 0.08, 3)]
-    out = {}
-    for block in (True, False):
-        monkeypatch.setattr(engine, "BLOCK_STEPS", "1" if block else "0")
-        sim = Simulation(cfg, specs, "cuda")
-        assert sim.block_steps is block
-        out[block] = sim.run()
+    out = run_both_step_paths(config(40, solver="lagged", half_width=8.0), "cuda", monkeypatch)
     for a, b in zip(out[True], out[False]):
         assert (a.outcome, a.n_exited) == (b.outcome, b.n_exited)
         assert abs(a.steps - b.steps) <= 0.01 * b.steps

@@ -5,7 +5,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from helpers_sim import config
+from helpers_sim import config, run_both_step_paths
 from hopper.config import ConfigError
 from hopper.engine import Simulation, TrialSpec
 
@@ -147,16 +147,7 @@ def test_block_per_trial_steps_match_the_per_particle_kernels_bit_for_bit(integr
     """kernels/block.py runs whole chunks with one block per trial; the per-particle
     kernels run each stage as a launch.  Same functions, same order: the same
     trials to the last bit (a drain, a clog and a third trial ending mid-chunk)."""
-    import hopper.engine as engine
-
-    cfg = replace(config(40, solver="lagged", integrator=integrator, half_width=8.0))
-    specs = [TrialSpec(3.0, G, 1), TrialSpec(0.6, G, 2), TrialSpec(1.5, 0.08, 3)]
-    results = {}
-    for block in (True, False):
-        monkeypatch.setattr(engine, "BLOCK_STEPS", "1" if block else "0")
-        sim = Simulation(cfg, specs, "cpu")
-        assert sim.block_steps is block
-        results[block] = sim.run()
+    results = run_both_step_paths(config(40, solver="lagged", integrator=integrator, half_width=8.0), "cpu", monkeypatch)
     assert {r.outcome for r in results[True]} >= {"drained", "clogged"}
     for a, b in zip(results[True], results[False]):
         assert (a.outcome, a.steps, a.n_exited) == (b.outcome, b.steps, b.n_exited)
