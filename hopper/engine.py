@@ -560,11 +560,11 @@ class Simulation:
         st, tab = self.state, self.tableau
         bd = 1 if self.device.is_cpu else block_dim_for(st.N)
         if self._block_args is None:
-            S = self.scalar
-            a_next = [tab.a[s + 1] if s + 1 < tab.stages else 0.0 for s in range(tab.stages)]
+            a_next, b_stage = zip(*(self._stage_coefficients(s)[:2] for s in range(tab.stages)))
             self._block_args = [
-                self.model, self._step_end(), self._trial_update(), self.x_stage, self.v_stage, self.ksum, self.nbr, self.nbr_count, st.trial_g, st.trial_exit_half,
-                wp.array(a_next, dtype=S), wp.array(list(tab.b), dtype=S), tab.stages, st.N,
+                self.model, self._step_end(), self._trial_update(), self.x_stage, self.v_stage, self.ksum, self.nbr,
+                self.nbr_count, st.trial_g, st.trial_exit_half, wp.array([float(a) for a in a_next], dtype=self.scalar),
+                wp.array([float(b) for b in b_stage], dtype=self.scalar), tab.stages, st.N,
             ]  # fmt: skip
         wp.launch_tiled(block_kernels(self.scalar, bd), dim=[st.T], inputs=[*self._block_args, n], block_dim=bd)
 
