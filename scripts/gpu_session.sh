@@ -15,6 +15,8 @@
 #   bash scripts/gpu_session.sh sitting6 S  stage-variant A/B (VARIANTS: wheel folders), kernel times, then campaigns5
 #   bash scripts/gpu_session.sh sitting8 S  block-per-trial A/B (VARIANTS: WHEEL[:ENV]), CUDA tests, then campaigns8
 #   bash scripts/gpu_session.sh campaigns8  Fig. 5 at 800 particles (1,000 trials per w/d) beside campaigns5
+#   bash scripts/gpu_session.sh sitting9 S  eager-load / 128-thread-block A/B (VARIANTS: WHEEL[:ENV,ENV]), then campaigns9
+#   bash scripts/gpu_session.sh campaigns9  Fig. 5's w/d grown in archive/gpu_N800_g1e-2.h5 (FIG5_TRIALS per w/d) beside campaigns5
 #   bash scripts/gpu_session.sh more NAME W G DT  one more implicit 200-particle sweep (100 trials per w/d)
 #   bash scripts/gpu_session.sh wait S      wait up to S seconds (less if all campaigns end), then snapshot
 #   bash scripts/gpu_session.sh ckpt        (a call carrying .ckpt) stash mid-trial checkpoints for campaigns5
@@ -81,7 +83,7 @@ variant)
   name=$(basename "$2")${TAG:-} stamp=$(date +%H%M%S)  # each run its own files (a variant may run twice)
   python3 -m pip install -q --no-index --no-deps --no-compile --target "/tmp/site$name" "$2"/*.whl
   (cd /tmp && PYTHONPATH="/tmp/site$name:/tmp/warp-site" timeout "${3:-120}" "/tmp/site$name/bin/hopper" bench speed --device cuda \
-     --particles 800 --trials 1024 --solvers "${4:-lagged}" --steps "${STEPS:-200}" --out "$CAMP/bench${name}_$stamp") 2>&1 | tail -n 12 | tee "$CAMP/bench${name}_$stamp.log"
+     --particles 800 --trials "${TRIALS:-1024}" --solvers "${4:-lagged}" --steps "${STEPS:-200}" --out "$CAMP/bench${name}_$stamp") 2>&1 | tail -n 12 | tee "$CAMP/bench${name}_$stamp.log"
   ;;
 campaigns3)
   # the third session's plan (docs/gpu.md): the 800-particle g = 1e-2 grid from
@@ -155,6 +157,48 @@ sitting8)
   bash "$SELF" campaigns8
   bash "$SELF" wait $((limit - SECONDS - 20))
   ;;
+sitting9)
+  # sitting9 [SECONDS]: session 9's plan (docs/gpu.md), ending within SECONDS of its start: the
+  # A/B at 800 particles (WHEEL[:ENV,ENV] entries of VARIANTS; TRIALS=792 for a whole number of
+  # the 160-thread block kernel's waves), then campaigns9 until the end
+  limit=${2:-560}
+  bash "$SELF" setup || exit 1
+  for v in ${VARIANTS:-.whl .whlv/eager .whlv/block128:HOPPER_BLOCK_STEPS=1 .whlv/eagerblock128:HOPPER_BLOCK_STEPS=1 .whl:HOPPER_BLOCK_STEPS=1,TRIALS=792 .whl:TRIALS=792 .whl .whlv/eager}; do
+    dir=${v%%:*} envv=
+    [ "$dir" != "$v" ] && envv=${v#*:}
+    tag=$(printf '%s' "$envv" | tr -c 'A-Za-z0-9\n' '_')
+    [ -d "$dir" ] && env ${envv//,/ } TAG="${tag:+_$tag}" STEPS=1000 bash "$SELF" variant "$dir" 45
+    tar czf "$OUT/bench.tgz" -C /tmp camp
+  done
+  # per-kernel times (CUDA events) of HEAD and of the eager-load build
+  timeout 60 python3 scripts/gpu_suite.py "$CAMP/suite" --quick --only=bandwidth_probe 2>&1 | tail -n 4
+  [ -d /tmp/siteeager ] && PYTHONPATH=/tmp/siteeager:/tmp/warp-site timeout 60 \
+    python3 scripts/gpu_suite.py "$CAMP/suite_eager" --quick --only=bandwidth_probe 2>&1 | tail -n 4
+  # where the stage's warps wait, if Nsight Compute is on the machine (one launch of the stage)
+  ncu=$(command -v ncu || ls /usr/local/cuda*/bin/ncu 2>/dev/null | head -n 1)
+  echo "ncu: ${ncu:-none}"
+  [ -n "$ncu" ] && timeout 150 "$ncu" --kernel-name regex:lagged_stage --launch-skip 40 --launch-count 1 \
+    --section SpeedOfLight --section Occupancy --section WarpStateStats --section MemoryWorkloadAnalysis \
+    --section SchedulerStats --section LaunchStats python3 scripts/gpu_suite.py "$CAMP/suite_ncu" --quick \
+    --only=bandwidth_probe > "$CAMP/ncu_lagged_stage.txt" 2>&1; tail -n 5 "$CAMP/ncu_lagged_stage.txt" 2>/dev/null
+  tar czf "$OUT/bench.tgz" -C /tmp camp
+  [ $((limit - SECONDS)) -gt 150 ] || exit 0
+  bash "$SELF" campaigns9
+  bash "$SELF" wait $((limit - SECONDS - 20))
+  ;;
+campaigns9)
+  # Fig. 5's three w/d grown inside the paper-scene archive at g = 1e-2 (100 trials each so far,
+  # same campaign seed: the new trials are the next seeds of each condition), FIG5_TRIALS per w/d
+  # in one launch that ends within a sitting, then campaigns5 (implicit, g = 1e-3 and 3e-3): after
+  # it, not beside it, since processes time-slice the GPU and the launch's tail would wait
+  [ -e "$CAMP/gpu_N800_g1e-2.h5" ] || cp "$ROOT/archive/gpu_N800_g1e-2.h5" "$CAMP/"
+  (cd "$CAMP" && setsid nohup bash -c "
+    $HOP sweep --device cuda --solver lagged --resume --w-over-d 1.25,1.6,1.8 --g 1e-2 --trials ${FIG5_TRIALS:-400} --seed 2028 --out $CAMP/gpu_N800_g1e-2.h5
+    bash $SELF campaigns5
+  " > "$CAMP/queue_fig5.log" 2>&1 < /dev/null &)
+  sleep 2
+  echo "started: $(pgrep -fc 'hopper sweep') sweeps"
+  ;;
 campaigns8)
   # Fig. 5 at the paper's scene (g = 1e-2, lagged RK4 dt 0.1: the block path), 1,000 trials
   # per w/d, one archive per w/d: 1.25 (quick clogs) then 1.8 in one queue, 1.6 in another,
@@ -209,7 +253,9 @@ ckpt)
 snapshot)
   nvidia-smi --query-gpu=utilization.gpu,memory.used --format=csv,noheader > "$CAMP/nvidia_smi_now.txt" 2>&1
   tail -c 3000 "$CAMP"/queue*.log 2>/dev/null | tr '\r' '\n' | tail -n 40
-  tar czf /tmp/session.tgz -C /tmp camp 2>/dev/null
+  # mid-trial checkpoints stay on the machine (tens of MB at hundreds of trials: more than a
+  # command returns); finished trials are in the archives and shards
+  tar czf /tmp/session.tgz --exclude='*.ckpt' -C /tmp camp 2>/dev/null
   split -b 15m -d -a 2 /tmp/session.tgz "$OUT/session.tgz."
   ls -l "$OUT"
   ;;
