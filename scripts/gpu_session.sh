@@ -163,7 +163,7 @@ sitting9)
   # the 160-thread block kernel's waves), then campaigns9 until the end
   limit=${2:-560}
   bash "$SELF" setup || exit 1
-  for v in ${VARIANTS:-.whl .whlv/eager .whlv/block128:HOPPER_BLOCK_STEPS=1 .whlv/eagerblock128:HOPPER_BLOCK_STEPS=1 .whl:HOPPER_BLOCK_STEPS=1,TRIALS=792 .whl:TRIALS=792 .whl .whlv/eager}; do
+  for v in ${VARIANTS:-.whl .whlv/eager .whlv/eagerlb5 .whlv/block128:HOPPER_BLOCK_STEPS=1 .whlv/eagerblock128:HOPPER_BLOCK_STEPS=1 .whl:HOPPER_BLOCK_STEPS=1,TRIALS=792 .whl:TRIALS=792 .whl .whlv/eager}; do
     dir=${v%%:*} envv=
     [ "$dir" != "$v" ] && envv=${v#*:}
     tag=$(printf '%s' "$envv" | tr -c 'A-Za-z0-9\n' '_')
