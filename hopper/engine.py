@@ -530,11 +530,10 @@ class Simulation:
         wp.launch_tiled(
             self.k_int.reduce_trials,
             dim=[st.T],
-            inputs=[self.part_in_hopper.reshape(per_trial), self.part_vmax.reshape(per_trial), self.part_vymax.reshape(per_trial), st.N],
-            outputs=[self.trial_in_hopper, self.trial_vmax, self.trial_vymax],
+            inputs=[self.part_in_hopper.reshape(per_trial), self.part_vmax.reshape(per_trial), self.part_vymax.reshape(per_trial), st.N,
+                    self._trial_update()],
             block_dim=REDUCE_TILE,
-        )
-        wp.launch(self.k_int.update_trials, dim=st.T, inputs=[self._trial_update()])
+        )  # fmt: skip
 
     def _trial_update(self):
         """The per-trial state machine's arrays and constants (kernels/integrate.py TrialUpdate)."""

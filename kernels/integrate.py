@@ -336,23 +336,19 @@ def integrate_kernels(scalar):
             u.trial_running[t] = 0
 
     @wp.kernel
-    def update_trials(u: TrialUpdate):
-        update_trial(wp.tid(), u)
-
-    @wp.kernel
     def reduce_trials(
         part_in_hopper: wp.array2d(dtype=scalar),  # (T, N) finalize_step's per-particle values
         part_vmax: wp.array2d(dtype=scalar),
         part_vymax: wp.array2d(dtype=scalar),
         n: int,
-        trial_in_hopper: wp.array(dtype=scalar),  # out: (T,) row sums
-        trial_vmax: wp.array(dtype=scalar),  # out: (T,) row maxima
-        trial_vymax: wp.array(dtype=scalar),  # out: (T,) row maxima
+        u: TrialUpdate,  # out: u.trial_in_hopper (T,) row sums, u.trial_vmax, u.trial_vymax (T,) row maxima
     ):
         """Per trial: particles in the hopper and the two maxima, one tile block
-        per trial.  Sums of 0/1 and maxima are exact in any order: the results
-        are those of the atomics they replace, bit for bit.  Tiles past a row's
-        end load zeros, which neither sums nor maxima of values >= 0 notice."""
+        per trial, then the trial's state machine (update_trial) in the same block:
+        one launch a step less than a kernel of its own.  Sums of 0/1 and maxima
+        are exact in any order: the results are those of the atomics they replace,
+        bit for bit.  Tiles past a row's end load zeros, which neither sums nor
+        maxima of values >= 0 notice."""
         t, lane = wp.tid()
         count = wp.tile_zeros(shape=1, dtype=scalar)
         vmax = wp.tile_zeros(shape=1, dtype=scalar)
@@ -361,9 +357,15 @@ def integrate_kernels(scalar):
             count += wp.tile_sum(wp.tile_load(part_in_hopper[t], shape=REDUCE_TILE, offset=j))
             vmax = wp.tile_map(wp.max, vmax, wp.tile_max(wp.tile_load(part_vmax[t], shape=REDUCE_TILE, offset=j)))
             vymax = wp.tile_map(wp.max, vymax, wp.tile_max(wp.tile_load(part_vymax[t], shape=REDUCE_TILE, offset=j)))
-        wp.tile_store(trial_in_hopper, count, offset=t)
-        wp.tile_store(trial_vmax, vmax, offset=t)
-        wp.tile_store(trial_vymax, vymax, offset=t)
+        # broadcast to every lane (a block sync), so that one lane writes and reads them
+        in_hopper = wp.tile_extract(count, 0)
+        vmax_t = wp.tile_extract(vmax, 0)
+        vymax_t = wp.tile_extract(vymax, 0)
+        if lane == 0:
+            u.trial_in_hopper[t] = in_hopper
+            u.trial_vmax[t] = vmax_t
+            u.trial_vymax[t] = vymax_t
+            update_trial(t, u)
 
     return SimpleNamespace(
         StepEnd=StepEnd,
@@ -374,5 +376,4 @@ def integrate_kernels(scalar):
         finalize_step=finalize_step,
         lagged_last_stage=lagged_last_stage,
         reduce_trials=reduce_trials,
-        update_trials=update_trials,
     )

@@ -80,30 +80,56 @@ def test_lagged_sweep_matches_jacobi_formula():
 @pytest.mark.parametrize("n", [1, 300, 512])
 def test_per_trial_reduction_of_the_end_of_step_matches_numpy(n):
     """reduce_trials: row sums and row maxima of (T, N) values, N below, between and
-    at multiples of the 256-thread tile (the tail tile loads zeros)."""
+    at multiples of the 256-thread tile (the tail tile loads zeros), then each
+    trial's state machine in the same launch, on those values: a flowing trial with
+    nobody left drains, one whose maximum is under the clog speed clogs, one still
+    moving flows on, and a trial that has ended is left as it is."""
     import warp as wp
 
-    from hopper.kernels.integrate import integrate_kernels
+    from hopper.kernels.integrate import CLOGGED, DRAINED, integrate_kernels
 
     rng = np.random.default_rng(n)
-    T = 3
+    T = 4
     flags = (rng.random((T, n)) < 0.7).astype(np.float64)
+    flags[0, 0] = 1.0  # trials 0, 1, 3 have somebody in the hopper; trial 2 nobody
+    flags[2] = 0.0
+    flags[1, 0] = flags[3, 0] = 1.0
     metric = rng.exponential(size=(T, n)) * flags
     vy = rng.exponential(size=(T, n)) * flags
-    metric[1] = 0.0  # a trial with nobody above the exit
-    outs = [wp.zeros(T, dtype=wp.float64, device="cpu") for _ in range(3)]
+    metric[1] = 0.0  # a trial with nobody moving above the exit
+    ki = integrate_kernels(wp.float64)
+    u = ki.TrialUpdate()
+    u.dt, u.n_stages, u.settle_speed, u.clog_speed = 0.1, 4, 0.01, 1e-10
+
+    def arr(values, dtype):
+        return wp.array(np.asarray(values), dtype=dtype, device="cpu")
+
+    u.trial_max_time, u.trial_max_settle = arr([1e9] * T, wp.float64), arr([1e9] * T, wp.float64)
+    for name in ("trial_vmax", "trial_vymax", "trial_in_hopper"):
+        setattr(u, name, arr([-1.0] * T, wp.float64))
+    u.trial_unstable = arr([0] * T, wp.int32)
+    u.trial_status = arr([FLOWING, FLOWING, FLOWING, DRAINED], wp.int32)
+    u.trial_running = arr([1, 1, 1, 0], wp.int32)
+    u.trial_floor = arr([0] * T, wp.int32)
+    u.trial_time, u.trial_settle_time = arr([5.0] * T, wp.float64), arr([2.0] * T, wp.float64)
+    u.trial_steps, u.trial_evals = arr([7] * T, wp.int64), arr([28] * T, wp.int64)
+    u.trial_remaining = arr([-1] * T, wp.int32)
     wp.launch_tiled(
-        integrate_kernels(wp.float64).reduce_trials,
+        ki.reduce_trials,
         dim=[T],
-        inputs=[wp.array(a, dtype=wp.float64, device="cpu") for a in (flags, metric, vy)] + [n],
-        outputs=outs,
+        inputs=[wp.array(a, dtype=wp.float64, device="cpu") for a in (flags, metric, vy)] + [n, u],
         block_dim=256,
         device="cpu",
     )
-    count, vmax, vymax = (o.numpy() for o in outs)
+    count, vmax, vymax = (a.numpy() for a in (u.trial_in_hopper, u.trial_vmax, u.trial_vymax))
     np.testing.assert_array_equal(count, flags.sum(axis=1))
     np.testing.assert_array_equal(vmax, metric.max(axis=1))
     np.testing.assert_array_equal(vymax, vy.max(axis=1))
+    assert list(u.trial_status.numpy()) == [FLOWING, CLOGGED, DRAINED, DRAINED]
+    assert list(u.trial_running.numpy()) == [1, 0, 0, 0]
+    assert list(u.trial_steps.numpy()) == [8, 8, 8, 7]
+    assert list(u.trial_remaining.numpy()[:3]) == list(flags.sum(axis=1)[:3].astype(int))
+    np.testing.assert_array_equal(u.trial_time.numpy(), [5.1, 5.1, 5.1, 5.0])
 
 
 def test_a_particle_removed_since_the_list_was_built_adds_nothing():
