@@ -177,7 +177,7 @@ sitting9)
   # where the stage's warps wait, if Nsight Compute is on the machine (one launch of the stage)
   ncu=$(command -v ncu || ls /usr/local/cuda*/bin/ncu 2>/dev/null | head -n 1)
   echo "ncu: ${ncu:-none}"
-  [ -n "$ncu" ] && timeout 150 "$ncu" --kernel-name regex:lagged_stage --launch-skip 40 --launch-count 1 \
+  [ -n "$ncu" ] && timeout 90 "$ncu" --kernel-name regex:lagged_stage --launch-skip 40 --launch-count 1 \
     --section SpeedOfLight --section Occupancy --section WarpStateStats --section MemoryWorkloadAnalysis \
     --section SchedulerStats --section LaunchStats python3 scripts/gpu_suite.py "$CAMP/suite_ncu" --quick \
     --only=bandwidth_probe > "$CAMP/ncu_lagged_stage.txt" 2>&1; tail -n 5 "$CAMP/ncu_lagged_stage.txt" 2>/dev/null
