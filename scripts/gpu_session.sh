@@ -170,6 +170,7 @@ sitting9)
     [ -d "$dir" ] && env ${envv//,/ } TAG="${tag:+_$tag}" STEPS=1000 bash "$SELF" variant "$dir" 45
     tar czf "$OUT/bench.tgz" -C /tmp camp
   done
+  [ $((limit - SECONDS)) -gt 200 ] || exit 0  # a short sitting is the A/B alone
   # per-kernel times (CUDA events) of HEAD and of the eager-load + fused-update build
   timeout 60 python3 scripts/gpu_suite.py "$CAMP/suite" --quick --only=bandwidth_probe 2>&1 | tail -n 4
   [ -d /tmp/siteeagerfu ] && PYTHONPATH=/tmp/siteeagerfu:/tmp/warp-site timeout 60 \
