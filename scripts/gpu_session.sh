@@ -163,7 +163,7 @@ sitting9)
   # the 160-thread block kernel's waves), then campaigns9 until the end
   limit=${2:-560}
   bash "$SELF" setup || exit 1
-  for v in ${VARIANTS:-.whl .whlv/eager .whlv/fu .whlv/eagerfu .whlv/eagerlb5 .whlv/block128:HOPPER_BLOCK_STEPS=1 .whlv/eagerblock128:HOPPER_BLOCK_STEPS=1 .whl:HOPPER_BLOCK_STEPS=1,TRIALS=792 .whl:TRIALS=792 .whl .whlv/eagerfu}; do
+  for v in ${VARIANTS:-.whl .whlv/prefu .whlv/eager .whlv/eagerlb5 .whlv/block128:HOPPER_BLOCK_STEPS=1 .whlv/eagerblock128:HOPPER_BLOCK_STEPS=1 .whl:HOPPER_BLOCK_STEPS=1,TRIALS=792 .whl:TRIALS=792 .whl .whlv/prefu .whlv/eager}; do
     dir=${v%%:*} envv=
     [ "$dir" != "$v" ] && envv=${v#*:}
     tag=$(printf '%s' "$envv" | tr -c 'A-Za-z0-9\n' '_')
@@ -171,10 +171,10 @@ sitting9)
     tar czf "$OUT/bench.tgz" -C /tmp camp
   done
   [ $((limit - SECONDS)) -gt 200 ] || exit 0  # a short sitting is the A/B alone
-  # per-kernel times (CUDA events) of HEAD and of the eager-load + fused-update build
+  # per-kernel times (CUDA events) of HEAD and of the eager-load build
   timeout 60 python3 scripts/gpu_suite.py "$CAMP/suite" --quick --only=bandwidth_probe 2>&1 | tail -n 4
-  [ -d /tmp/siteeagerfu ] && PYTHONPATH=/tmp/siteeagerfu:/tmp/warp-site timeout 60 \
-    python3 scripts/gpu_suite.py "$CAMP/suite_eagerfu" --quick --only=bandwidth_probe 2>&1 | tail -n 4
+  [ -d /tmp/siteeager ] && PYTHONPATH=/tmp/siteeager:/tmp/warp-site timeout 60 \
+    python3 scripts/gpu_suite.py "$CAMP/suite_eager" --quick --only=bandwidth_probe 2>&1 | tail -n 4
   # where the stage's warps wait, if Nsight Compute is on the machine (one launch of the stage)
   ncu=$(command -v ncu || ls /usr/local/cuda*/bin/ncu 2>/dev/null | head -n 1)
   echo "ncu: ${ncu:-none}"
