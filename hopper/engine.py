@@ -31,6 +31,7 @@ from hopper.kernels.integrate import (
     CHATTER_STEPS,
     CLOG_SPEED,
     CLOG_VY,
+    LAST_STAGE_LAUNCH_BOUNDS,
     SETTLING,
     STABILITY_BOUNDARY,
     STATUS_NAMES,
@@ -39,7 +40,7 @@ from hopper.kernels.integrate import (
     integrate_kernels,
 )
 from hopper.kernels.neighbors import neighbor_kernels
-from hopper.kernels.solve import REDUCE_TILE, solve_kernels
+from hopper.kernels.solve import REDUCE_TILE, STAGE_LAUNCH_BOUNDS, launch_block_dim, solve_kernels
 from hopper.outcomes import TrialResult
 from hopper.arch import find_arch
 from hopper.scene import HopperGeometry, initial_state
@@ -358,6 +359,7 @@ class Simulation:
                     st.trial_running, st.trial_g, st.trial_exit_half, st.trial_floor,
                     self.scalar(self.config.numerics.dt), *self._stage_coefficients(s)],
             outputs=[v_out, self.ksum, x_out],
+            block_dim=launch_block_dim(STAGE_LAUNCH_BOUNDS),
         )  # fmt: skip
 
     def _sum_per_trial(self, values, out) -> None:
@@ -513,6 +515,7 @@ class Simulation:
                 dim=st.P,
                 inputs=[self.model, x_in, v_in, st.trial_slot, self.nbr, self.nbr_count, st.trial_running, st.trial_g,
                         st.trial_exit_half, st.trial_floor, self.ksum, S(self.tableau.b[last]), end],
+                block_dim=launch_block_dim(LAST_STAGE_LAUNCH_BOUNDS),
             )  # fmt: skip
         else:
             if self.tableau.name == "implicit":

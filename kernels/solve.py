@@ -39,7 +39,15 @@ blocks per SM), or None to let the compiler choose.  (256, 4) caps it at 64
 registers a thread for float64 on sm_90 (4 blocks of 256 per SM, 50 % occupancy,
 against 72 registers and 3 blocks uncapped): 1.55e9 against 1.40e9 particle-steps/s
 at 1024 x 800 on the H100 (BENCHMARKS.md, session 7).  A register cap changes only
-speed, never the arithmetic.  Launches use Warp's default 256 threads a block."""
+speed, never the arithmetic.  Launches use the bounds' threads a block
+(:func:`launch_block_dim`)."""
+
+
+def launch_block_dim(bounds: tuple[int, int] | None) -> int:
+    """Threads a block for launching a kernel compiled with these __launch_bounds__
+    (a launch with more threads than the bounds name fails on CUDA); Warp's
+    default 256 for none.  The CPU ignores both."""
+    return 256 if bounds is None else bounds[0]
 
 
 @functools.cache
