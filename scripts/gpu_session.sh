@@ -15,7 +15,7 @@
 #   bash scripts/gpu_session.sh sitting6 S  stage-variant A/B (VARIANTS: wheel folders), kernel times, then campaigns5
 #   bash scripts/gpu_session.sh sitting8 S  block-per-trial A/B (VARIANTS: WHEEL[:ENV]), CUDA tests, then campaigns8
 #   bash scripts/gpu_session.sh campaigns8  Fig. 5 at 800 particles (1,000 trials per w/d) beside campaigns5
-#   bash scripts/gpu_session.sh sitting9 S  eager-load / 128-thread-block A/B (VARIANTS: WHEEL[:ENV,ENV]), then campaigns9
+#   bash scripts/gpu_session.sh sitting9 S  eager-load / launch-bounds / 128-thread-block A/B (VARIANTS: WHEEL[:ENV,ENV]), then campaigns9
 #   bash scripts/gpu_session.sh campaigns9  Fig. 5's w/d grown in archive/gpu_N800_g1e-2.h5 (FIG5_TRIALS per w/d) beside campaigns5
 #   bash scripts/gpu_session.sh more NAME W G DT  one more implicit 200-particle sweep (100 trials per w/d)
 #   bash scripts/gpu_session.sh wait S      wait up to S seconds (less if all campaigns end), then snapshot
@@ -163,7 +163,7 @@ sitting9)
   # the 160-thread block kernel's waves), then campaigns9 until the end
   limit=${2:-560}
   bash "$SELF" setup || exit 1
-  for v in ${VARIANTS:-.whl .whlv/prefu .whlv/eager .whlv/eagerlb5 .whlv/block128:HOPPER_BLOCK_STEPS=1 .whlv/eagerblock128:HOPPER_BLOCK_STEPS=1 .whl:HOPPER_BLOCK_STEPS=1,TRIALS=792 .whl:TRIALS=792 .whl .whlv/prefu .whlv/eager}; do
+  for v in ${VARIANTS:-.whl .whlv/s9l7 .whlv/eager .whlv/eagers9l7 .whlv/l7 .whlv/s9 .whlv/prefu .whlv/block128:HOPPER_BLOCK_STEPS=1 .whlv/eagerlb5 .whlv/eagerblock128:HOPPER_BLOCK_STEPS=1 .whl:HOPPER_BLOCK_STEPS=1,TRIALS=792 .whl:TRIALS=792 .whl .whlv/s9l7 .whlv/eager .whlv/eagers9l7}; do
     dir=${v%%:*} envv=
     [ "$dir" != "$v" ] && envv=${v#*:}
     tag=$(printf '%s' "$envv" | tr -c 'A-Za-z0-9\n' '_')
