@@ -254,9 +254,14 @@ ckpt)
 snapshot)
   nvidia-smi --query-gpu=utilization.gpu,memory.used --format=csv,noheader > "$CAMP/nvidia_smi_now.txt" 2>&1
   tail -c 3000 "$CAMP"/queue*.log 2>/dev/null | tr '\r' '\n' | tail -n 40
-  # mid-trial checkpoints stay on the machine (tens of MB at hundreds of trials: more than a
-  # command returns); finished trials are in the archives and shards
-  tar czf /tmp/session.tgz --exclude='*.ckpt' -C /tmp camp 2>/dev/null
+  # mid-trial checkpoints (~40 kB a running trial) come back while they are few; at
+  # hundreds of trials they are more than a command returns and stay on the machine
+  # (finished trials are in the archives and shards either way)
+  ckpt_bytes=$(find "$CAMP" -name '*.ckpt' -printf '%s\n' | awk '{s += $1} END {print s + 0}')
+  keep=(--exclude='*.ckpt')
+  [ "$ckpt_bytes" -le "${CKPT_MAX:-30000000}" ] && keep=()
+  echo "checkpoints: $ckpt_bytes bytes (${keep[*]:-all kept})"
+  tar czf /tmp/session.tgz "${keep[@]}" -C /tmp camp 2>/dev/null
   split -b 15m -d -a 2 /tmp/session.tgz "$OUT/session.tgz."
   ls -l "$OUT"
   ;;
