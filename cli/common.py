@@ -99,3 +99,31 @@ def trial_progress():
         columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
         return Progress(*columns, console=err_console, transient=False)
     return LogProgress(err_console)
+
+
+def warn_seed_holes(paths, leading_seeds: bool) -> None:
+    """One line on stderr per archive whose conditions have holes in their sweep's
+    seed sequence (:meth:`hopper.archive.Campaign.seed_coverage`): with
+    leading_seeds, how many trials the analysis keeps; without, why the held
+    trials may be biased and what to do."""
+    from hopper.archive import open_archive
+
+    for path in paths:
+        coverage = [c for c in open_archive(path).seed_coverage() if c.has_holes]
+        if not coverage:
+            continue
+        name = getattr(path, "name", str(path))
+        if leading_seeds:
+            kept, held = sum(c.leading for c in coverage), sum(c.held for c in coverage)
+            err_console.print(f"[yellow]note:[/] {name}: --leading-seeds keeps {kept} of the {held} trials of its "
+                              f"{len(coverage)} condition(s) with holes in their seeds", highlight=False, soft_wrap=True)
+            continue
+        shown = ", ".join(f"w/d {c.w_over_d:g} g {c.g:g} (k = 0 .. {c.held + c.missing - 1}: {c.missing} missing, "
+                          f"0 .. {c.leading - 1} complete)" for c in coverage[:3])
+        more = f" and {len(coverage) - 3} more" if len(coverage) > 3 else ""
+        err_console.print(
+            f"[yellow]warning:[/] {name}: holes in the seed sequence at {shown}{more}. Trials still running when a "
+            "launch stopped are missing, so the held ones over-represent quick outcomes (or the missing were stopped "
+            "as unstable): finish with `hopper sweep --resume`, or analyse with --leading-seeds",
+            highlight=False, soft_wrap=True,
+        )

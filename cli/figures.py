@@ -13,7 +13,7 @@ import typer
 from hopper.analysis.figures import configurations_figure, make_figures
 from hopper.analysis.tables import AnalysisError, analyse
 from hopper.archive import ArchiveError, group_by_configuration, load_trials
-from hopper.cli.common import console, err_console, fail
+from hopper.cli.common import console, err_console, fail, warn_seed_holes
 
 FORMATS = ("png", "pdf", "svg")
 
@@ -27,6 +27,7 @@ def figures(
     particles: Optional[int] = typer.Option(None, "--particles", help="Draw only trials with this N0."),
     formats: str = typer.Option("png,pdf", "--formats", help="Comma-separated: png, pdf, svg."),
     level: float = typer.Option(0.90, "--level", min=0.5, max=0.999, help="Confidence level of the Gompertz intervals."),
+    leading_seeds: bool = typer.Option(False, "--leading-seeds", help="Analyse of each condition only its trials before the first hole in its sweep's seed sequence (k = 0 .. n-1): an unbiased subset of a campaign whose launch stopped before its slow trials ended (see `hopper info`)."),
     across_numerics: bool = typer.Option(False, "--across-numerics", help="Analyse archives that differ only in their numerics (integrator, dt, solver) as one campaign, e.g. a g-sweep run with RK4 at large g and the implicit method at small g; each (w/d, g) must come from one method."),
 ) -> None:
     """Draw the paper's simulation figures 3a-b, 4a-b, 5a-b (per g), 6a-b, 7a-b and 9a of Tao, Wilson & Weeks (2021)."""
@@ -36,6 +37,7 @@ def figures(
         raise fail(f"unknown format(s) {', '.join(bad) or '(none)'}; choose from {', '.join(FORMATS)}")
     try:
         groups = group_by_configuration(files, across_numerics)
+        warn_seed_holes(files, leading_seeds)
     except ArchiveError as exc:
         raise fail(str(exc)) from None
     drawn = 0
@@ -44,7 +46,7 @@ def figures(
         # archives of different base configurations are drawn apart, each in its own folder
         folder = out / label if label else out
         try:
-            analysis = analyse(load_trials(members, across_numerics), n_boot=0, level=level, n_particles=particles)
+            analysis = analyse(load_trials(members, across_numerics, leading_seeds), n_boot=0, level=level, n_particles=particles)
             written, skipped = make_figures(analysis, folder, paper=paper, formats=chosen)
             analyses.append((label, analysis))
         except (ArchiveError, AnalysisError) as exc:

@@ -18,7 +18,7 @@ from rich.table import Table
 from hopper.analysis.softness import simulation_delta_over_d, wall_delta_over_d
 from hopper.analysis.tables import HAZARD_WIDTH, Analysis, AnalysisError, analyse, to_json, write_outputs
 from hopper.archive import ArchiveError, group_by_configuration, load_trials
-from hopper.cli.common import console, fail
+from hopper.cli.common import console, fail, warn_seed_holes
 
 
 def _f(v: float, digits: int = 3) -> str:
@@ -126,6 +126,7 @@ def fit(
     bootstrap: int = typer.Option(500, "--bootstrap", min=0, help="Bootstrap replicates for the KS p-value (0: skip)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the bootstrap."),
     level: float = typer.Option(0.90, "--level", min=0.5, max=0.999, help="Confidence level of the Gompertz intervals."),
+    leading_seeds: bool = typer.Option(False, "--leading-seeds", help="Analyse of each condition only its trials before the first hole in its sweep's seed sequence (k = 0 .. n-1): an unbiased subset of a campaign whose launch stopped before its slow trials ended (see `hopper info`)."),
     across_numerics: bool = typer.Option(False, "--across-numerics", help="Analyse archives that differ only in their numerics (integrator, dt, solver) as one campaign, e.g. a g-sweep run with RK4 at large g and the implicit method at small g; each (w/d, g) must come from one method."),
     particles: Optional[int] = typer.Option(None, "--particles", help="Analyse only trials with this N0."),
     hazard: bool = typer.Option(False, "--hazard", help="Also print the hazard tables."),
@@ -137,8 +138,9 @@ def fit(
     tables per configuration (files in OUT/<label>/; --json: an object keyed by label)."""
     try:
         groups = group_by_configuration(files, across_numerics)
+        warn_seed_holes(files, leading_seeds)
         analyses = [
-            (label, analyse(load_trials(members, across_numerics), n_boot=bootstrap, seed=seed, level=level, n_particles=particles))
+            (label, analyse(load_trials(members, across_numerics, leading_seeds), n_boot=bootstrap, seed=seed, level=level, n_particles=particles))
             for label, members in groups
         ]
     except (ArchiveError, AnalysisError) as exc:

@@ -53,11 +53,18 @@ def render(campaign: Campaign) -> None:
     config.add_row("time budget after opening", "1e4 / g" if max_time is None else f"{max_time:g}")
     console.print(config)
 
-    conditions = Table(title="outcomes per condition", title_justify="left")
-    for header in ("w/d", "g", "trials", "clogged", "drained", "timeout", "mean n_out at clog"):
+    # holes in a sweep's seeds k = 0, 1, ...: trials unfinished when a launch stopped (the
+    # held ones are then biased toward quick outcomes) or stopped as unstable
+    coverage = {(c.w_over_d, c.g): c for c in campaign.seed_coverage()}
+    conditions = Table(title="outcomes per condition" + (" (seeds: the sweep's trials k = 0, 1, ... held)" if coverage else ""),
+                       title_justify="left")
+    headers = ["w/d", "g", "trials", "clogged", "drained", "timeout", "mean n_out at clog"]
+    for header in headers + (["complete", "holes"] if coverage else []):
         conditions.add_column(header, justify="right")
     for row in campaign.conditions():
         mean = row["mean_n_out_clogged"]
+        c = coverage.get((row["w_over_d"], row["g"]))
+        seeds = [f"k < {c.leading}", str(c.missing) if c.missing else "none"] if c else []
         conditions.add_row(
             f"{row['w_over_d']:g}",
             f"{row['g']:g}",
@@ -66,6 +73,7 @@ def render(campaign: Campaign) -> None:
             str(row["drained"]),
             str(row["timeout"]),
             "-" if math.isnan(mean) else f"{mean:.1f}",
+            *seeds,
         )
     console.print(conditions)
 

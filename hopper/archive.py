@@ -37,6 +37,7 @@ from hopper import __version__
 from hopper.config import Numerics, Physics, Protocol, Scene, SimConfig
 from hopper.outcomes import CLOGGED, DRAINED, TIMEOUT, UNSTABLE, TrialResult
 from hopper.scene import initial_state
+from hopper.seeds import SeedCoverage, leading_mask, seed_coverage
 
 SCHEMA_VERSION = (1, 1)
 """(major, minor) of the layout written here.  Readers refuse another major
@@ -300,6 +301,12 @@ class Campaign:
             frame_steps=frame_steps,
         )
 
+    def seed_coverage(self) -> list[SeedCoverage]:
+        """Per condition, how its trials cover their sweep's seeds k = 0, 1, ...
+        (holes: trials unfinished when a launch stopped, or stopped as unstable);
+        empty for an archive made by `hopper sim` (:func:`hopper.seeds.seed_coverage`)."""
+        return seed_coverage(self.trials, self.appends)
+
     def conditions(self) -> list[dict[str, Any]]:
         """Per-condition counts, sorted by (w/d, g).
 
@@ -353,7 +360,9 @@ def open_archive(path: str | os.PathLike) -> Campaign:
 NUMERICS_PREFIX = "numerics."
 
 
-def load_trials(paths: Sequence[str | os.PathLike], across_numerics: bool = False) -> dict[str, np.ndarray]:
+def load_trials(
+    paths: Sequence[str | os.PathLike], across_numerics: bool = False, leading_seeds: bool = False
+) -> dict[str, np.ndarray]:
     """Concatenate the per-trial tables (:data:`TRIAL_COLUMNS`) of several archives.
 
     The archives must share one base configuration, and no (w/d, g, seed) may
@@ -362,6 +371,9 @@ def load_trials(paths: Sequence[str | os.PathLike], across_numerics: bool = Fals
     solver, ...) too, e.g. RK4 at g = 1e-2 and the implicit method at g = 1e-3 in
     one g-sweep, but each condition (w/d, g) must then come from archives of one
     numerics (a point averaged over two methods would hide their difference).
+    leading_seeds: keep of each archive's conditions only the trials k = 0 .. n-1
+    before the first hole in its sweep's seed sequence (:meth:`Campaign.seed_coverage`):
+    an unbiased subset of a campaign whose launch stopped before its slow trials ended.
     ``outcome`` is decoded to str.  Raises ArchiveError on an empty list, zero
     trials in total, mismatched configurations or a repeated trial.
     """
@@ -386,7 +398,8 @@ def load_trials(paths: Sequence[str | os.PathLike], across_numerics: bool = Fals
                         f"w/d = {cond[0]:g}, g = {cond[1]:g} is in {holder.path} and in {c.path}, made with different numerics "
                         f"({_config_difference(holder.config, c.config)}); one condition must come from one method"
                     )
-    table = {name: np.concatenate([c.trials[name] for c in campaigns]) for name in TRIAL_COLUMNS}
+    keep = [leading_mask(c.trials, c.appends) if leading_seeds else slice(None) for c in campaigns]
+    table = {name: np.concatenate([c.trials[name][k] for c, k in zip(campaigns, keep)]) for name in TRIAL_COLUMNS}
     if len(table["seed"]) == 0:
         raise ArchiveError(f"no trials in {', '.join(c.path for c in campaigns)}")
     seen: dict[tuple[float, float, int], str] = {}

@@ -59,7 +59,6 @@ would never finish a campaign.  Checkpoints are dropped once their trial is arch
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import itertools
 import json
 import math
@@ -77,6 +76,7 @@ from typing import Any
 import numpy as np
 
 from hopper.config import ConfigError, Numerics, Physics, Protocol, Scene, SimConfig, preset, validate
+from hopper.seeds import MAX_TRIALS, SEED_DERIVATION, condition_base_seed, condition_seeds, trial_seed  # noqa: F401 (re-exported)
 
 # -- errors -------------------------------------------------------------------
 
@@ -86,34 +86,11 @@ class SweepError(ConfigError):
 
 
 # -- seeds --------------------------------------------------------------------
-
-SEED_DERIVATION = (
-    "sha256-v1: seed(k) = (int.from_bytes(sha256(f'hopper-sweep:{campaign_seed}:{w_over_d!r}:{g!r}'"
-    ".encode()).digest()[:8], 'big') >> 3) + k, k = 0, 1, ... trials-1 per condition"
-)
-"""The seed derivation, as recorded in the provenance key ``seed_derivation``."""
+# (the derivation lives in hopper.seeds, which the archive's readers share)
 
 MAX_CAMPAIGN_SEED = 2**63 - 1
-MAX_TRIALS = 10_000_000
-"""Per condition; with bases below 2**61 every seed fits in int64."""
 MAX_AXIS_VALUES = 10_000
 MAX_PLANNED = 100_000_000
-
-
-def condition_base_seed(campaign_seed: int, w_over_d: float, g: float) -> int:
-    """Seed of trial 0 of condition (w/d, g): 61 bits of SHA-256 (see SEED_DERIVATION)."""
-    key = f"hopper-sweep:{int(campaign_seed)}:{float(w_over_d)!r}:{float(g)!r}".encode()
-    return int.from_bytes(hashlib.sha256(key).digest()[:8], "big") >> 3
-
-
-def trial_seed(campaign_seed: int, w_over_d: float, g: float, k: int) -> int:
-    """Seed of trial k (k = 0, 1, ...) of condition (w/d, g) in a sweep."""
-    return condition_base_seed(campaign_seed, w_over_d, g) + int(k)
-
-
-def condition_seeds(campaign_seed: int, w_over_d: float, g: float, trials: int) -> list[int]:
-    base = condition_base_seed(campaign_seed, w_over_d, g)
-    return [base + k for k in range(trials)]
 
 
 # -- configuration fields -------------------------------------------------------

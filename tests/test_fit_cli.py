@@ -17,11 +17,12 @@ from hopper.analysis import figures as figs
 from hopper.analysis.gompertz import sample_counts
 from hopper.analysis.stats import sigmoid
 from hopper.analysis.tables import AnalysisError, analyse, records, to_json, write_outputs
-from hopper.archive import append_trials
+from hopper.archive import append_trials, load_trials, open_archive
 from hopper.cli import figures as figures_cli
 from hopper.cli import fit as fit_cli
 from hopper.config import Scene, SimConfig
 from hopper.outcomes import TrialResult
+from hopper.seeds import SEED_DERIVATION, trial_seed
 
 N0 = 100
 W = (1.4, 1.7, 2.0, 2.3, 2.6)
@@ -173,6 +174,75 @@ def test_fit_without_clogs_and_with_one_condition_explains(tmp_path):
     result = invoke("fit", one, "--bootstrap", 9)
     assert result.exit_code == 0, result.output
     assert "only one condition" in result.output
+
+
+# -- holes in a sweep's seeds ------------------------------------------------------------------
+
+
+def stopped_launch(rng, w=1.7, g=3e-3, campaign_seed=7, planned=60, complete=20):
+    """A sweep condition (P_clog = 1/2, seeds trial_seed(campaign_seed, w, g, k)) whose launch
+    stopped early: k < complete all ended; above, every clog but only a third of the drains
+    (a drain runs longest) had ended.  Returns the table of the held trials."""
+    clogged = rng.random(planned) < 0.5
+    held = np.array([k < complete or c or rng.random() < 1 / 3 for k, c in enumerate(clogged)])
+    ks = np.flatnonzero(held)
+    n_out = np.where(clogged[ks], 30, N0)
+    return {
+        "seed": np.array([trial_seed(campaign_seed, w, g, int(k)) for k in ks]), "w_over_d": np.full(len(ks), w),
+        "g": np.full(len(ks), g), "n_particles": np.full(len(ks), N0),
+        "outcome": np.where(clogged[ks], "clogged", "drained"), "n_remaining": N0 - n_out, "n_out": n_out,
+        "arch_size": np.where(clogged[ks], 3, 0), "k": ks, "clogged_all": clogged,
+    }
+
+
+def sweep_provenance(campaign_seed=7):
+    return {"command_line": "test", "seed_derivation": SEED_DERIVATION, "sweep_campaign_seed": campaign_seed}
+
+
+def test_seed_coverage_finds_the_holes_of_a_stopped_launch(tmp_path):
+    table = stopped_launch(np.random.default_rng(3))
+    path = tmp_path / "stopped.h5"
+    append_trials(path, SimConfig(scene=Scene(n_particles=N0)), results_of(table), sweep_provenance())
+    # a trial appended by hopper sim (its seed is not in the sweep's sequence)
+    append_trials(path, SimConfig(scene=Scene(n_particles=N0)), results_of({**table, "seed": table["seed"][:1] + 10**9}),
+                  {"command_line": "hopper sim"})
+    (c,) = open_archive(path).seed_coverage()
+    ks = table["k"]
+    first_hole = next(j for j in range(len(ks) + 1) if j == len(ks) or ks[j] != j)
+    assert (c.w_over_d, c.g, c.held, c.outside) == (1.7, 3e-3, len(ks), 1)
+    assert c.leading == first_hole >= 20 and c.missing == ks[-1] + 1 - len(ks) > 0 and c.has_holes
+    # hopper info shows the coverage beside the outcomes
+    from hopper.cli.app import app
+
+    shown = CliRunner().invoke(app, ["info", str(path)], env={"COLUMNS": "200"})
+    assert shown.exit_code == 0 and "holes" in shown.stdout and f"k < {c.leading}" in shown.stdout, shown.output
+    # the leading trials are what --leading-seeds keeps, plus the one from hopper sim
+    loaded = load_trials([path], leading_seeds=True)
+    assert len(loaded["seed"]) == c.leading + 1
+    assert sorted(loaded["seed"].tolist())[: c.leading] == [trial_seed(7, 1.7, 3e-3, k) for k in range(c.leading)]
+    # an archive made by hopper sim alone has no sweep sequence to cover
+    plain = write_archive(tmp_path / "sim.h5", campaign(np.random.default_rng(4), trials=3))
+    assert open_archive(plain).seed_coverage() == []
+
+
+def test_fit_warns_of_a_biased_subset_and_leading_seeds_removes_the_bias(tmp_path):
+    table = stopped_launch(np.random.default_rng(5), planned=200, complete=60)
+    path = tmp_path / "stopped.h5"
+    append_trials(path, SimConfig(scene=Scene(n_particles=N0)), results_of(table), sweep_provenance())
+    held = invoke("fit", path, "--json", "--bootstrap", 0)
+    assert held.exit_code == 0, held.output
+    assert "holes in the seed sequence at w/d 1.7 g 0.003" in held.stderr and "--leading-seeds" in held.stderr
+    (biased,) = json.loads(held.stdout)["conditions"]
+    # all clogs kept, two thirds of the late drains lost: P_clog well above the true 1/2
+    assert biased["trials"] == len(table["k"]) and biased["p_clog"] > 0.6
+    leading = invoke("fit", path, "--json", "--bootstrap", 0, "--leading-seeds")
+    assert leading.exit_code == 0, leading.output
+    assert "--leading-seeds keeps" in leading.stderr
+    (fair,) = json.loads(leading.stdout)["conditions"]
+    (c,) = open_archive(path).seed_coverage()
+    assert fair["trials"] == c.leading >= 60
+    assert fair["p_clog"] == pytest.approx(table["clogged_all"][: c.leading].mean())
+    assert abs(fair["p_clog"] - 0.5) < 3 * math.sqrt(0.25 / c.leading)
 
 
 # -- hopper figures ----------------------------------------------------------------------------
