@@ -64,7 +64,7 @@ def render(campaign: Campaign) -> None:
     for row in campaign.conditions():
         mean = row["mean_n_out_clogged"]
         c = coverage.get((row["w_over_d"], row["g"]))
-        seeds = [f"k < {c.leading}", str(c.missing) if c.missing else "none"] if c else []
+        seeds = [f"k < {c.leading}" if c.held else "-", str(c.missing) if c.missing else "none"] if c else []
         conditions.add_row(
             f"{row['w_over_d']:g}",
             f"{row['g']:g}",
