@@ -162,11 +162,12 @@ def sweep(
         console.print(f"{o.plan.path}: {o.present_after} of {o.planned} planned trials ({o.ran} run now{note})", highlight=False)
         for bad in o.bad_shards:
             err_console.print(f"[bold yellow]warning:[/] unreadable shard set aside, its trials will rerun: {bad}", highlight=False)
-    sim = max(summary.sim_seconds, 1e-9)
+    writes = summary.shard_seconds + summary.merge_seconds
+    # the share only means something when trials ran (a resume that merges only has none)
+    share = f"{100 * writes / summary.sim_seconds:.1f}% of it; " if summary.sim_seconds > 0 else ""
     console.print(
         f"{summary.particle_steps:.3g} particle-steps, {summary.sim_seconds:.1f} s of simulation on {summary.executor}; "
-        f"archive writes {summary.shard_seconds + summary.merge_seconds:.2f} s "
-        f"({100 * (summary.shard_seconds + summary.merge_seconds) / sim:.1f}% of it; {summary.merges} merges); wall {summary.wall_time:.1f} s",
+        f"archive writes {writes:.2f} s ({share}{summary.merges} merges); wall {summary.wall_time:.1f} s",
         highlight=False,
     )
     if summary.failures:
