@@ -99,7 +99,10 @@ def seed_coverage(trials: dict[str, np.ndarray], appends: list[dict[str, Any]]) 
 
     Empty when no trial comes from a sweep (e.g. an archive of `hopper sim`, whose
     seeds continue from its --seed and have no holes to find)."""
-    index = trial_indices(trials, appends)
+    return _coverage(trials, trial_indices(trials, appends))
+
+
+def _coverage(trials: dict[str, np.ndarray], index: np.ndarray) -> list[SeedCoverage]:
     if not (index >= 0).any():
         return []
     rows = []
@@ -107,7 +110,7 @@ def seed_coverage(trials: dict[str, np.ndarray], appends: list[dict[str, Any]]) 
         sel = (trials["w_over_d"] == w) & (trials["g"] == g)
         ks = np.unique(index[sel][index[sel] >= 0])
         outside = int(sel.sum()) - int((index[sel] >= 0).sum())
-        leading = int(np.argmax(ks != np.arange(len(ks)))) if (ks != np.arange(len(ks))).any() else len(ks)
+        leading = next((j for j, k in enumerate(ks.tolist()) if k != j), len(ks))
         missing = int(ks[-1]) + 1 - len(ks) if len(ks) else 0
         rows.append(SeedCoverage(w, g, len(ks), leading, missing, outside))
     return rows
@@ -119,7 +122,7 @@ def leading_mask(trials: dict[str, np.ndarray], appends: list[dict[str, Any]]) -
     bool, shape (n_trials,)."""
     index = trial_indices(trials, appends)
     keep = np.ones(len(index), dtype=bool)
-    for c in seed_coverage(trials, appends):
+    for c in _coverage(trials, index):
         sel = (trials["w_over_d"] == c.w_over_d) & (trials["g"] == c.g) & (index >= 0)
         keep[sel & (index >= c.leading)] = False
     return keep
