@@ -15,7 +15,7 @@
 #   bash scripts/gpu_session.sh sitting6 S  stage-variant A/B (VARIANTS: wheel folders), kernel times, then campaigns5
 #   bash scripts/gpu_session.sh sitting8 S  block-per-trial A/B (VARIANTS: WHEEL[:ENV]), CUDA tests, then campaigns8
 #   bash scripts/gpu_session.sh campaigns8  Fig. 5 at 800 particles (1,000 trials per w/d) beside campaigns5
-#   bash scripts/gpu_session.sh sitting9 S  eager-load / launch-bounds / 128-thread-block A/B (VARIANTS: WHEEL[:ENV,ENV]), then campaigns9
+#   bash scripts/gpu_session.sh sitting9 S  eager-load / launch-bounds / 128-thread-block A/B (VARIANTS: WHEEL[:ENV,ENV]), probes (PROBES=0: none), then campaigns9
 #   bash scripts/gpu_session.sh campaigns9  Fig. 5's w/d grown in archive/gpu_N800_g1e-2.h5 (FIG5_TRIALS per w/d) beside campaigns5
 #   bash scripts/gpu_session.sh more NAME W G DT  one more implicit 200-particle sweep (100 trials per w/d)
 #   bash scripts/gpu_session.sh wait S      wait up to S seconds (less if all campaigns end), then snapshot
@@ -171,6 +171,7 @@ sitting9)
     tar czf "$OUT/bench.tgz" -C /tmp camp
   done
   [ $((limit - SECONDS)) -gt 200 ] || exit 0  # a short sitting is the A/B alone
+  if [ "${PROBES:-1}" = 1 ]; then  # PROBES=0: straight to the campaigns (~4 min of GPU kept)
   # per-kernel times (CUDA events) of HEAD and of the eager-load build
   timeout 60 python3 scripts/gpu_suite.py "$CAMP/suite" --quick --only=bandwidth_probe 2>&1 | tail -n 4
   [ -d /tmp/siteeager ] && PYTHONPATH=/tmp/siteeager:/tmp/warp-site timeout 60 \
@@ -183,6 +184,7 @@ sitting9)
     --section SchedulerStats --section LaunchStats python3 scripts/gpu_suite.py "$CAMP/suite_ncu" --quick \
     --only=bandwidth_probe > "$CAMP/ncu_lagged_stage.txt" 2>&1; tail -n 5 "$CAMP/ncu_lagged_stage.txt" 2>/dev/null
   tar czf "$OUT/bench.tgz" -C /tmp camp
+  fi
   [ $((limit - SECONDS)) -gt 150 ] || exit 0
   bash "$SELF" campaigns9
   bash "$SELF" wait $((limit - SECONDS - 20))
