@@ -192,11 +192,12 @@ sitting9)
 campaigns9)
   # Fig. 5's three w/d grown inside the paper-scene archive at g = 1e-2 (100 trials each so far,
   # same campaign seed: the new trials are the next seeds of each condition), FIG5_TRIALS per w/d
+  # at the w/d of FIG5_WD (1.6,1.8 alone in a short sitting: their slowest trial is ~2.2e6 steps, 1.25's 5.6e6)
   # in one launch that ends within a sitting, then campaigns5 (implicit, g = 1e-3 and 3e-3): after
   # it, not beside it, since processes time-slice the GPU and the launch's tail would wait
   [ -e "$CAMP/gpu_N800_g1e-2.h5" ] || cp "$ROOT/archive/gpu_N800_g1e-2.h5" "$CAMP/"
   (cd "$CAMP" && setsid nohup bash -c "
-    $HOP sweep --device cuda --solver lagged --resume --w-over-d 1.25,1.6,1.8 --g 1e-2 --trials ${FIG5_TRIALS:-400} --seed 2028 --out $CAMP/gpu_N800_g1e-2.h5
+    $HOP sweep --device cuda --solver lagged --resume --w-over-d ${FIG5_WD:-1.25,1.6,1.8} --g 1e-2 --trials ${FIG5_TRIALS:-400} --seed 2028 --out $CAMP/gpu_N800_g1e-2.h5
     bash $SELF campaigns5
   " > "$CAMP/queue_fig5.log" 2>&1 < /dev/null &)
   sleep 2
