@@ -35,7 +35,7 @@ def test_figures_and_tables_regenerate_from_the_committed_archive(tmp_path):
                                             "cpu_N100_X30_g3e-4_implicit.h5"],
         "half_width-30.0_n_particles-200": ["cpu_N200_g1e-4_implicit.h5", "cpu_N200_g3e-3_implicit.h5", "cpu_N200_g3e-4_implicit.h5",
                                             "gpu_N200_g1e-2.h5", "gpu_N200_g1e-3_implicit.h5"],
-        "half_width-30.0_n_particles-800": ["cpu_N800_g1e-2_fig5.h5", "cpu_N800_g1e-3_implicit.h5",
+        "half_width-30.0_n_particles-800": ["cpu_N800_g1e-2_fig5.h5", "cpu_N800_g1e-3_implicit.h5", "cpu_N800_g1e-4_implicit.h5",
                                             "cpu_N800_g3e-3_implicit.h5", "cpu_N800_g3e-4_implicit.h5", "gpu_N800_g1e-2.h5"],
     }
     figures = ["figures", *files, "--out", str(tmp_path / "fig"), "--paper", "--formats", "png", "--across-numerics"]
