@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # One GPU session of hopper on the device machine (see docs/gpu.md).
 #
-#   bash scripts/gpu_session.sh setup       install the carried Warp wheel (.warp1-4), hopper's
+#   bash scripts/gpu_session.sh setup       install the carried Warp wheel (.warp1-6), hopper's
 #                                           wheel (.whl) and the carried kernel cache (.wcache)
 #   bash scripts/gpu_session.sh tests       tests/test_cuda.py
 #   bash scripts/gpu_session.sh suite       scripts/gpu_suite.py (correctness + bench speed)

@@ -1,9 +1,11 @@
 #!/usr/bin/env bash
-# Warp wheel for the GPU machine in five 30 MiB parts (.warp1 ... .warp5, git-excluded)
+# Warp wheel for the GPU machine in parts of PART_MIB MiB (default 25: .warp1 ... .warp6,
+# git-excluded)
 # plus .warp0/install.sh, which the work call carries: it reassembles the wheel from
 # /tmp/warp-parts, checks its sha256 and installs it to /tmp/warp-site.
-# Why five parts: a command carries <= 64 MiB including the tracked tree (~24 MiB),
-# so the shared script's 60 MiB parts do not fit (docs/gpu.md).
+# Why small parts: a command carries <= 64 MiB including the tracked tree (33 MiB on
+# 2026-12-20, with the archives), so the shared script's 60 MiB parts do not fit, and
+# 30 MiB ones left under 1 MiB to spare (docs/gpu.md).
 set -euo pipefail
 version=${1:-1.19.0}
 root=$(git rev-parse --show-toplevel); cd "$root"
@@ -13,7 +15,7 @@ python3 -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 \
   --platform manylinux2014_x86_64 -d "$tmp" "warp-lang==$version"
 whl=$(ls "$tmp"/warp_lang-*.whl); name=$(basename "$whl")
 sum=$(sha256sum "$whl" | cut -d' ' -f1)
-split -b 30m -d -a 1 "$whl" "$tmp/part."
+split -b "${PART_MIB:-25}m" -d -a 1 "$whl" "$tmp/part."
 nparts=$(ls "$tmp"/part.* | wc -l)
 for i in $(seq 0 $((nparts - 1))); do
   d=.warp$((i + 1))
@@ -34,4 +36,5 @@ echo 'export PYTHONPATH=/tmp/warp-site:\${PYTHONPATH:-}' > /tmp/warp-env.sh
 python3 -c 'import warp as wp; wp.init(); print("warp", wp.__version__, wp.get_cuda_devices())'
 INSTALL
 rm -rf "$tmp"
+for d in .warp[1-9]; do [ "${d#.warp}" -le "$nparts" ] || rm -rf "$d"; done  # parts of an earlier split
 du -sh .warp? ; echo "ready: $name ($sum), $nparts parts"
