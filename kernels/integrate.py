@@ -18,12 +18,14 @@ wp.set_module_options({"enable_backward": False})
 from hopper.kernels.forces import force_functions
 from hopper.kernels.solve import REDUCE_TILE, solve_kernels
 
-LAST_STAGE_LAUNCH_BOUNDS = (256, 3)
+LAST_STAGE_LAUNCH_BOUNDS = (128, 7)
 """CUDA __launch_bounds__ of lagged_last_stage (threads per block, min blocks per
 SM), or None for the compiler's choice.  Uncapped it takes 91 registers a thread for
-float64 on sm_90 (2 blocks of 256 per SM); (256, 3) caps it at 80 (a few spills):
-1.47e9 against 1.42e9 particle-steps/s at 1024 x 800 on the H100 (BENCHMARKS.md,
-session 7).  Speed only, never the arithmetic."""
+float64 on sm_90 (2 blocks of 256 per SM); (128, 7) caps it at 72, 896 threads an SM,
+so a 1024 x 800 launch is 6.93 waves (7) instead of 9 at (256, 3)'s 80 registers:
+with the stage at (128, 9), 1.69e9 against 1.60e9 particle-steps/s at 1024 x 800 on
+an H200 (session 23; (256, 3) had given 1.47e9 against 1.42e9 uncapped on the H100,
+session 7; BENCHMARKS.md).  Speed only, never the arithmetic."""
 
 # Trial status codes (trial_status array).
 SETTLING = 0
