@@ -118,6 +118,33 @@ def test_sigmoid_refuses_data_without_a_finite_mle(x, k, n, message):
         fit_sigmoid(np.array(x), np.array(k), np.array(n))
 
 
+def test_sigmoid_centre_needs_a_slope_beyond_its_noise():
+    """Two g at which 1 of 24 and 1 of 28 trials clog (800 particles, w/d 3.4): the
+    slope is 0.1 standard errors from 0 and the centre is refused, not reported as
+    6e5 +- 1e8; the same two x with P_clog 2/24 and 20/24 give a centre between them."""
+    x = np.log([3e-4, 1e-4])
+    with pytest.raises(FitError, match="within its noise"):
+        fit_sigmoid(x, np.array([1, 1]), np.array([24, 28]))
+    fit = fit_sigmoid(x, np.array([2, 20]), np.array([24, 24]))
+    assert x.min() < fit.a < x.max()
+
+
+def test_flat_p_clog_is_refused_about_95_percent_of_the_time():
+    """With a P_clog that truly does not change with x, the slope's Wald z exceeds
+    1.96 in ~5 % of draws, so ~95 % of fits are refused (the criterion's calibration)."""
+    rng = np.random.default_rng(77)
+    x, n = np.array([2.4, 2.6, 2.8, 3.0]), np.full(4, 60)
+    refused = reps = 0
+    for _ in range(400):
+        k = rng.binomial(n, 0.3)
+        reps += 1
+        try:
+            fit_sigmoid(x, k, n)
+        except FitError:
+            refused += 1
+    assert abs(refused / reps - 0.95) < 0.03
+
+
 # -- softness ----------------------------------------------------------------------------
 
 

@@ -76,6 +76,14 @@ def _binomial_loglik(k: np.ndarray, n: np.ndarray, p: np.ndarray) -> float:
     return float(np.sum(special.xlogy(k, p) + special.xlog1py(n - k, -p)))
 
 
+CENTRE_SLOPE_Z = 1.96
+"""A fit's centre a = -beta0/beta1 is reported only where the slope beta1 is this many
+standard errors from 0: below it the centre's 95 % confidence set (Fieller's, for a
+ratio of two normal estimates; Fieller, J. R. Stat. Soc. B 16, 175 (1954)) is
+unbounded, and the delta-method a_se a number without meaning (e.g. 6e5 +- 1e8 for
+two g at which P_clog is 1/24 and 1/28)."""
+
+
 def fit_sigmoid(x: np.ndarray, k: np.ndarray, n: np.ndarray) -> SigmoidFit:
     """Fit P(x) = 1/(1 + exp((x - a)/s)) to k_i clogs out of n_i trials at x_i.
 
@@ -93,7 +101,8 @@ def fit_sigmoid(x: np.ndarray, k: np.ndarray, n: np.ndarray) -> SigmoidFit:
 
     Raises:
         FitError: fewer than two distinct x, no clog, no non-clog, separated
-            data, or a flat P (zero slope).
+            data, or a P that does not change with x beyond its noise (slope
+            within CENTRE_SLOPE_Z standard errors of 0).
     """
     x = np.asarray(x, dtype=float)
     k = np.asarray(k, dtype=float)
@@ -144,6 +153,12 @@ def fit_sigmoid(x: np.ndarray, k: np.ndarray, n: np.ndarray) -> SigmoidFit:
         raise FitError("P_clog does not change with x: the width s is unbounded")
     to_unscaled = np.array([[1.0, -xc / xs], [0.0, 1.0 / xs]])
     cov_beta = to_unscaled @ cov_std @ to_unscaled.T
+    slope_z = abs(beta1) / np.sqrt(cov_beta[1, 1])
+    if slope_z < CENTRE_SLOPE_Z:
+        raise FitError(
+            f"P_clog's change with x is within its noise (slope {slope_z:.1f} standard errors "
+            "from 0): the centre is not determined; add trials or widen the range of x"
+        )
     a, s = -beta0 / beta1, -1.0 / beta1
     jac = np.array([[-1.0 / beta1, beta0 / beta1**2], [0.0, 1.0 / beta1**2]])
     cov_as = jac @ cov_beta @ jac.T
