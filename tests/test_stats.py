@@ -134,10 +134,9 @@ def test_flat_p_clog_is_refused_about_95_percent_of_the_time():
     1.96 in ~5 % of draws, so ~95 % of fits are refused (the criterion's calibration)."""
     rng = np.random.default_rng(77)
     x, n = np.array([2.4, 2.6, 2.8, 3.0]), np.full(4, 60)
-    refused = reps = 0
-    for _ in range(400):
+    refused, reps = 0, 400
+    for _ in range(reps):
         k = rng.binomial(n, 0.3)
-        reps += 1
         try:
             fit_sigmoid(x, k, n)
         except FitError:
