@@ -347,18 +347,23 @@ def integrate_kernels(scalar):
     ):
         """Per trial: particles in the hopper and the two maxima, one tile block
         per trial, then the trial's state machine (update_trial) in the same block:
-        one launch a step less than a kernel of its own.  Sums of 0/1 and maxima
-        are exact in any order: the results are those of the atomics they replace,
-        bit for bit.  Tiles past a row's end load zeros, which neither sums nor
-        maxima of values >= 0 notice."""
+        one launch a step less than a kernel of its own.  Each lane first folds its
+        own elements of the row's tiles (independent loads, no block sync), then
+        one block reduction per quantity: three instead of three a tile.  Sums of
+        0/1 and maxima are exact in any order: the results are those of the
+        atomics they replace, bit for bit.  Tiles past a row's end load zeros,
+        which neither sums nor maxima of values >= 0 notice."""
         t, lane = wp.tid()
-        count = wp.tile_zeros(shape=1, dtype=scalar)
-        vmax = wp.tile_zeros(shape=1, dtype=scalar)
-        vymax = wp.tile_zeros(shape=1, dtype=scalar)
+        counts = wp.tile_zeros(shape=REDUCE_TILE, dtype=scalar)
+        vmaxes = wp.tile_zeros(shape=REDUCE_TILE, dtype=scalar)
+        vymaxes = wp.tile_zeros(shape=REDUCE_TILE, dtype=scalar)
         for j in range(0, n, REDUCE_TILE):
-            count += wp.tile_sum(wp.tile_load(part_in_hopper[t], shape=REDUCE_TILE, offset=j))
-            vmax = wp.tile_map(wp.max, vmax, wp.tile_max(wp.tile_load(part_vmax[t], shape=REDUCE_TILE, offset=j)))
-            vymax = wp.tile_map(wp.max, vymax, wp.tile_max(wp.tile_load(part_vymax[t], shape=REDUCE_TILE, offset=j)))
+            counts += wp.tile_load(part_in_hopper[t], shape=REDUCE_TILE, offset=j)
+            vmaxes = wp.tile_map(wp.max, vmaxes, wp.tile_load(part_vmax[t], shape=REDUCE_TILE, offset=j))
+            vymaxes = wp.tile_map(wp.max, vymaxes, wp.tile_load(part_vymax[t], shape=REDUCE_TILE, offset=j))
+        count = wp.tile_sum(counts)
+        vmax = wp.tile_max(vmaxes)
+        vymax = wp.tile_max(vymaxes)
         # broadcast to every lane (a block sync), so that one lane writes and reads them
         in_hopper = wp.tile_extract(count, 0)
         vmax_t = wp.tile_extract(vmax, 0)
