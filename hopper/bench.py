@@ -97,6 +97,47 @@ def speed_point(
     }
 
 
+def loop_profile(config: SimConfig, device: str, n_particles: int, n_trials: int, steps: int) -> dict:
+    """Where run()'s wall time goes for `steps` steps of a dense batch: seconds in
+    the list rebuilds, roll-back snapshots, the steps' launches (to their end on
+    the device), the final results, and the rest (host checks, read-backs), with
+    the chunk count.  Each timed part ends with a device synchronisation, which
+    run() does at the next read-back anyway."""
+    import collections
+
+    import warp as wp
+
+    sim = dense_batch(config, device, n_particles, n_trials)
+    sim.run(max_steps=20)
+    seconds: collections.Counter = collections.Counter()
+    calls: collections.Counter = collections.Counter()
+
+    def timed(owner, name: str) -> None:
+        fn = getattr(owner, name)
+
+        def wrapped(*args, **kwargs):
+            t0 = time.perf_counter()
+            out = fn(*args, **kwargs)
+            wp.synchronize_device(sim.device)
+            seconds[name] += time.perf_counter() - t0
+            calls[name] += 1
+            return out
+
+        setattr(owner, name, wrapped)
+
+    for owner, name in ((sim, "rebuild_lists"), (sim.state, "snapshot"), (sim, "launch_steps"), (sim, "results")):
+        timed(owner, name)
+    wp.synchronize_device(sim.device)
+    t0 = time.perf_counter()
+    sim.run(max_steps=steps)
+    wall = time.perf_counter() - t0
+    return {
+        "device_name": sim.device.name, "n_particles": n_particles, "trials_per_launch": n_trials, "steps": steps,
+        "wall_s": wall, "seconds": dict(seconds), "other_s": wall - sum(seconds.values()),
+        "chunks": calls["launch_steps"], "steps_per_s_in_launches": steps / seconds["launch_steps"],
+    }  # fmt: skip
+
+
 def _timed_point(args) -> dict:
     """Worker body for :func:`worker_scaling`: one speed point, with wall-clock
     stamps of its timed region so concurrent workers can be aggregated."""

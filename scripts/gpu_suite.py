@@ -251,6 +251,23 @@ def _():
     return out
 
 
+@section("loop_profile")
+def _():
+    """run()'s wall time by part at 1024 x 800 (lagged RK4, 1,000 steps, as `hopper
+    bench speed`), at the default chunk reach and at twice it."""
+    import hopper.engine as engine
+    from hopper.bench import loop_profile
+
+    base = preset("paper")
+    cfg = replace(base, numerics=replace(base.numerics, solver="lagged"))
+    out = {}
+    for reach in (0.2, 0.4):
+        engine.CHUNK_REACH = reach
+        out[f"reach {reach}"] = loop_profile(cfg, "cuda", 800, 1024, 1000)
+    engine.CHUNK_REACH = 0.2
+    return out
+
+
 @section("bench_implicit_and_float32")
 def _():
     rows = []
