@@ -3,8 +3,10 @@
 A measurement starts from a dense pile (every particle touching ~4-6 others, as
 in a settled hopper), runs a warm-up that compiles the kernels and captures the
 step, then times whole steps through the engine's real loop (neighbour-list
-rebuilds and per-chunk bookkeeping included).  The figure of merit is
-particle-steps per second: (trials x particles x steps) / wall seconds.
+rebuilds and per-chunk bookkeeping included; not the final collection of every
+trial's result, which a campaign does once per trial, at its end; BENCHMARKS.md,
+session 24).  The figure of merit is particle-steps per second: (trials x
+particles x steps) / wall seconds.
 """
 
 from __future__ import annotations
@@ -76,7 +78,7 @@ def speed_point(
     if before_timing is not None:
         before_timing()
     t0 = time.perf_counter()
-    sim.run(max_steps=steps)
+    sim.run(max_steps=steps, collect=False)  # the steps, not the 1,000s of results a campaign takes once each
     wall = time.perf_counter() - t0
     iters = sim.state.trial_cg_iters.numpy()
     stages = sim.tableau.stages * (steps + warmup)

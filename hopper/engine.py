@@ -619,6 +619,7 @@ class Simulation:
         progress: Callable[[np.ndarray, np.ndarray], None] | None = None,
         max_steps: int | None = None,
         on_finished: Callable[[list[TrialResult]], None] | None = None,
+        collect: bool = True,
     ) -> list[TrialResult]:
         """Run until every trial has ended; return one result per trial, in order.
 
@@ -627,6 +628,8 @@ class Simulation:
         on_finished(results): called after a chunk with the trials that ended in it
         (each trial once), so that a long batch archives its early finishers
         while the rest run on (nothing finished is lost if the run is killed).
+        collect: False returns [] instead of every trial's result (benchmarks: a
+        campaign collects a trial's result once, at its end).
         """
         st = self.state
         dt = self.config.numerics.dt
@@ -674,7 +677,7 @@ class Simulation:
             wp.synchronize_device(self.device)
         self._chunk = chunk
         self.wall_time += time.perf_counter() - t0
-        return self.results()
+        return self.results() if collect else []
 
     def _save_frame(self, was_running: np.ndarray) -> None:
         st = self.state
