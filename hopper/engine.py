@@ -49,10 +49,12 @@ wp.config.log_level = wp.LOG_WARNING  # no banner or module-load lines on the CL
 
 MAX_CHUNK_STEPS = 400
 """Most steps between two neighbour-list rebuilds."""
-CHUNK_REACH = 0.2
+CHUNK_REACH = float(os.environ.get("HOPPER_CHUNK_REACH", "0.2"))
 """A chunk is sized so that the fastest particle of the last chunk would cover
 this fraction of the skin in it: a list goes stale at skin/2, and a stale chunk
-is rolled back and redone 4x shorter."""
+is rolled back and redone 4x shorter.  Results never depend on it (sums run over
+sorted lists; a stale chunk is redone), only speed: fewer rebuilds against more
+roll-backs.  The environment's HOPPER_CHUNK_REACH sets it (A/B runs)."""
 
 BLOCK_STEPS = os.environ.get("HOPPER_BLOCK_STEPS", "0")
 """Whether the lagged solver's explicit RK methods of >= 2 stages run as one
