@@ -68,12 +68,6 @@ environment's HOPPER_BLOCK_STEPS sets it (A/B runs).  The exact and implicit
 solvers, and Euler, always take the per-particle path."""
 BLOCK_MIN_WAVES = 2
 """Trials per SM from which "auto" takes the block path on CUDA."""
-STEPS_PER_GRAPH = int(os.environ.get("HOPPER_STEPS_PER_GRAPH", "1"))
-"""Steps captured in one graph for the per-particle path: a chunk of n steps
-replays the STEPS_PER_GRAPH-step graph n // STEPS_PER_GRAPH times, then the one-step
-graph for the rest.  The same launches in the same order either way (bit-identical);
-fewer, longer graphs only save per-graph launch gaps.  The environment's
-HOPPER_STEPS_PER_GRAPH sets it (A/B runs)."""
 
 
 def use_block_steps(device: wp.context.Device, n_trials: int, mode: str | bool | None = None) -> bool:
@@ -241,7 +235,7 @@ class Simulation:
             self._setup_model()
             self._setup_scratch()
         self.wall_time = 0.0
-        self._step_graphs: dict[int, object] = {}  # steps -> the captured graph of that many steps
+        self._step_graph = None
         self._block_args = None  # lagged_block_steps' arguments but n_steps (built at first use)
         if save_every is not None and save_every < 1:
             raise ConfigError(f"save_every must be a positive number of steps, got {save_every}")
@@ -342,7 +336,7 @@ class Simulation:
                 return
             self.max_nbr = longest + 8
             self.nbr = wp.zeros((st.P, self.max_nbr), dtype=wp.int32, device=self.device)
-            self._step_graphs.clear()  # a captured step holds the old list's pointer
+            self._step_graph = None  # the captured step holds the old list's pointer
             self._block_args = None
 
     # -- one step -------------------------------------------------------------------
@@ -480,21 +474,15 @@ class Simulation:
             outputs=[self.xbuf[0], self.vbuf[0], self.ksum],
         )
 
-    def _graph(self, steps: int):
-        """The captured graph of `steps` steps: the step's launches recorded once
+    def launch_step(self) -> None:
+        """One step through a captured graph: the step's launches are recorded once
         (with their data-dependent CG loop as a conditional node) and replayed,
         which removes Python's launch overhead on the CPU and CUDA alike."""
-        graph = self._step_graphs.get(steps)
-        if graph is None:
+        if self._step_graph is None:
             with wp.ScopedCapture(device=self.device) as capture:
-                for _ in range(steps):
-                    self.step()
-            graph = self._step_graphs[steps] = capture.graph
-        return graph
-
-    def launch_step(self) -> None:
-        """One step through the captured one-step graph."""
-        wp.capture_launch(self._graph(1))
+                self.step()
+            self._step_graph = capture.graph
+        wp.capture_launch(self._step_graph)
 
     def _step_end(self):
         """The end-of-step arrays and constants (kernels/integrate.py StepEnd)."""
@@ -570,11 +558,6 @@ class Simulation:
         """n steps of every running trial: one block-per-trial launch (block_steps),
         else n replays of the captured step."""
         if not self.block_steps:
-            per_graph = max(1, STEPS_PER_GRAPH)
-            if per_graph > 1:
-                for _ in range(n // per_graph):
-                    wp.capture_launch(self._graph(per_graph))
-                n %= per_graph
             for _ in range(n):
                 self.launch_step()
             return

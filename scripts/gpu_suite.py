@@ -220,13 +220,6 @@ def _():
                 sim.launch_step()
             wp.synchronize()
             graph_step = (time.perf_counter() - t0) / 100
-            wp.capture_launch(sim._graph(10))  # captured outside the timing
-            wp.synchronize()
-            t0 = time.perf_counter()
-            for _ in range(10):
-                wp.capture_launch(sim._graph(10))
-            wp.synchronize()
-            graph10_step = (time.perf_counter() - t0) / 100
         calls = {"rebuild": 0, "restore": 0}
         rebuild_lists, restore = sim.rebuild_lists, sim.state.restore
 
@@ -242,7 +235,7 @@ def _():
         sim.run(max_steps=400)
         run_step = (time.perf_counter() - t0) / 400
         out[f"skin {skin} reach {reach}"] = {
-            "rebuild_ms": 1e3 * rebuild, "graph_step_ms": 1e3 * graph_step, "graph10_step_ms": 1e3 * graph10_step, "run_step_ms": 1e3 * run_step,
+            "rebuild_ms": 1e3 * rebuild, "graph_step_ms": 1e3 * graph_step, "run_step_ms": 1e3 * run_step,
             "chunks_in_400_steps": calls["rebuild"], "rolled_back": calls["restore"],
             "mean_list_length": float(sim.nbr_count.numpy().mean()),
             "graph_particle_steps_per_s": 1024 * 800 / graph_step, "run_particle_steps_per_s": 1024 * 800 / run_step,

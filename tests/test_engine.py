@@ -5,7 +5,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from helpers_sim import BOTH_PATHS_TRIALS, config, run_both_step_paths
+from helpers_sim import config, run_both_step_paths
 from hopper.config import ConfigError
 from hopper.engine import Simulation, TrialSpec
 
@@ -150,28 +150,6 @@ def test_block_per_trial_steps_match_the_per_particle_kernels_bit_for_bit(integr
     results = run_both_step_paths(config(40, solver="lagged", integrator=integrator, half_width=8.0), "cpu", monkeypatch)
     assert {r.outcome for r in results[True]} >= {"drained", "clogged"}
     for a, b in zip(results[True], results[False]):
-        assert (a.outcome, a.steps, a.n_exited) == (b.outcome, b.steps, b.n_exited)
-        np.testing.assert_array_equal(a.exit_times, b.exit_times)
-        np.testing.assert_array_equal(a.final_positions, b.final_positions)
-
-
-@pytest.mark.parametrize("integrator", ["rk4", "implicit"])
-def test_multi_step_graphs_give_the_one_step_graphs_trials_bit_for_bit(integrator, monkeypatch):
-    """A chunk replayed as 3-step graphs plus one-step graphs for its rest runs the
-    same launches in the same order as one-step graphs alone: the same trials to
-    the last bit, and the per-graph step counts are those asked for."""
-    import hopper.engine as engine
-
-    dt = 1.0 if integrator == "implicit" else 0.1
-    cfg = config(40, solver="exact" if integrator == "implicit" else "lagged", integrator=integrator, dt=dt, half_width=8.0)
-    out = {}
-    for per_graph in (1, 3):
-        monkeypatch.setattr(engine, "STEPS_PER_GRAPH", per_graph)
-        sim = Simulation(cfg, BOTH_PATHS_TRIALS, "cpu")
-        out[per_graph] = sim.run()
-        assert sorted(sim._step_graphs) == sorted({1, per_graph})
-    assert {r.outcome for r in out[1]} >= {"drained", "clogged"}
-    for a, b in zip(out[3], out[1]):
         assert (a.outcome, a.steps, a.n_exited) == (b.outcome, b.steps, b.n_exited)
         np.testing.assert_array_equal(a.exit_times, b.exit_times)
         np.testing.assert_array_equal(a.final_positions, b.final_positions)
