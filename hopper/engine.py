@@ -56,6 +56,16 @@ is rolled back and redone 4x shorter.  Results never depend on it (sums run over
 sorted lists; a stale chunk is redone), only speed: fewer rebuilds against more
 roll-backs.  The environment's HOPPER_CHUNK_REACH sets it (A/B runs)."""
 
+ALTERNATE_SWEEPS = os.environ.get("HOPPER_ALTERNATE_SWEEPS", "0") == "1"
+"""Whether the lagged solver's RK stages walk the particles in alternating
+directions (stage s of a step from the last particle when s is odd): a stage then
+begins with the particles whose data the stage before touched last, which may
+still sit in the GPU's L2 cache (a stage streams ~150 MB at 1024 x 800, the L2
+holds 50 MB).  Each particle's arithmetic is the same either way, so results are
+bit-identical (tests/test_engine.py); only the order in which threads take
+particles changes.  Off by default until measured on a GPU; the environment's
+HOPPER_ALTERNATE_SWEEPS=1 turns it on (A/B runs)."""
+
 BLOCK_STEPS = os.environ.get("HOPPER_BLOCK_STEPS", "0")
 """Whether the lagged solver's explicit RK methods of >= 2 stages run as one
 block-per-trial launch per chunk (kernels/block.py) instead of seven per-particle
@@ -248,6 +258,7 @@ class Simulation:
         self.block_steps = (num.solver == "lagged" and num.integrator != "implicit" and self.tableau.stages > 1
                             and use_block_steps(self.device, len(self.trials)))  # fmt: skip
         self._snapshot: dict | None = None  # roll-back buffers, allocated once
+        self.alternate_sweeps = ALTERNATE_SWEEPS  # set before the first step (the step graph captures it)
 
     # -- set-up -------------------------------------------------------------------
     def _setup_model(self) -> None:
@@ -351,6 +362,10 @@ class Simulation:
         a_next = tab.a[s + 1] if s + 1 < tab.stages else 0.0
         return S(a_next), S(tab.b[s]), int(s == 0), int(s == tab.stages - 1)
 
+    def _reverse(self, s: int) -> int:
+        """1 where lagged stage s walks the particles from the last (ALTERNATE_SWEEPS)."""
+        return int(self.alternate_sweeps and s % 2 == 1)
+
     def _lagged_stage(self, s: int) -> None:
         st = self.state
         x_in, v_in, x_out, v_out = self._stage_buffers(s)
@@ -359,7 +374,7 @@ class Simulation:
             dim=st.P,
             inputs=[self.model, x_in, v_in, st.x, st.radius, st.alive, st.trial_slot, self.nbr, self.nbr_count,
                     st.trial_running, st.trial_g, st.trial_exit_half, st.trial_floor,
-                    self.scalar(self.config.numerics.dt), *self._stage_coefficients(s)],
+                    self.scalar(self.config.numerics.dt), *self._stage_coefficients(s), self._reverse(s)],
             outputs=[v_out, self.ksum, x_out],
             block_dim=launch_block_dim(STAGE_LAUNCH_BOUNDS),
         )  # fmt: skip
@@ -516,7 +531,7 @@ class Simulation:
                 self.k_int.lagged_last_stage,
                 dim=st.P,
                 inputs=[self.model, x_in, v_in, st.trial_slot, self.nbr, self.nbr_count, st.trial_running, st.trial_g,
-                        st.trial_exit_half, st.trial_floor, self.ksum, S(self.tableau.b[last]), end],
+                        st.trial_exit_half, st.trial_floor, self.ksum, S(self.tableau.b[last]), self._reverse(last), end],
                 block_dim=launch_block_dim(LAST_STAGE_LAUNCH_BOUNDS),
             )  # fmt: skip
         else:

@@ -264,6 +264,7 @@ def integrate_kernels(scalar):
         trial_floor: wp.array(dtype=wp.int32),  # (T,)
         ksum: wp.array(dtype=vec2),  # in: sum of b_s k_s over the earlier stages, (P,)
         b_stage: scalar,
+        reverse: int,  # 1: thread k takes particle P - 1 - k (hopper/engine.py ALTERNATE_SWEEPS)
         e: StepEnd,  # e.x: in, positions at the start of the step; out, the committed ones
     ):
         """The lagged solver's last RK stage and finalize_step in one pass: the
@@ -274,6 +275,8 @@ def integrate_kernels(scalar):
         are other arrays than e.x and e.v_last, and the gather reads e.x only at
         particle i, so committing in place is safe."""
         i = wp.tid()
+        if reverse != 0:
+            i = trial_slot.shape[0] - 1 - i
         t = trial_slot[i]
         if e.alive[i] == 0 or trial_running[t] == 0:
             return

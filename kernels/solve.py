@@ -240,11 +240,14 @@ def solve_kernels(scalar):
         b_stage: scalar,
         first: int,
         last: int,
+        reverse: int,  # 1: thread k takes particle P - 1 - k (hopper/engine.py ALTERNATE_SWEEPS)
         v_out: wp.array(dtype=vec2),  # out: this stage's velocities, (P,)
         ksum: wp.array(dtype=vec2),  # in/out: sum_s b_s k_s, (P,)
         x_out: wp.array(dtype=vec2),  # out: next stage's positions, (P,)
     ):
         i = wp.tid()
+        if reverse != 0:
+            i = x0.shape[0] - 1 - i
         if skip(i, alive, trial_slot, trial_running) != 0:
             rest_row(i, x0, v_out, x_out)
             return

@@ -165,3 +165,41 @@ def test_block_steps_auto_takes_the_block_path_only_with_trials_enough_for_every
     assert not use_block_steps(h100, 16, "auto")  # a few trials: per-particle launches fill the GPU
     assert use_block_steps(SimpleNamespace(is_cpu=True, sm_count=0), 1, "auto")
     assert use_block_steps(h100, 16, "1") and not use_block_steps(h100, 4096, "0")
+
+
+@pytest.mark.parametrize("integrator", ["rk4", "heun"])
+def test_alternating_sweeps_give_the_same_trials_bit_for_bit(integrator):
+    """ALTERNATE_SWEEPS only changes which thread takes which particle in every
+    second lagged stage: the same trials to the last bit.  And the stage does walk
+    from the last particle: launched one thread short, it leaves particle 0 unwritten."""
+    cfg = config(40, solver="lagged", integrator=integrator, half_width=8.0)
+    specs = [TrialSpec(3.0, G, 1), TrialSpec(0.6, G, 2), TrialSpec(1.5, G, 7)]
+    results = {}
+    for alternate in (False, True):
+        sim = Simulation(cfg, specs, "cpu")
+        sim.alternate_sweeps = alternate
+        results[alternate] = sim.run()
+    assert {r.outcome for r in results[True]} >= {"drained", "clogged"}
+    for a, b in zip(results[True], results[False]):
+        assert (a.outcome, a.steps, a.n_exited) == (b.outcome, b.steps, b.n_exited)
+        np.testing.assert_array_equal(a.exit_times, b.exit_times)
+        np.testing.assert_array_equal(a.final_positions, b.final_positions)
+
+    import warp as wp
+
+    from hopper.kernels.solve import launch_block_dim, STAGE_LAUNCH_BOUNDS
+
+    sim = Simulation(cfg, specs[:1], "cpu")
+    sim.alternate_sweeps = True
+    st = sim.state
+    with wp.ScopedDevice(sim.device):
+        sim.rebuild_lists()
+        x_in, v_in, x_out, v_out = sim._stage_buffers(1)
+        v_out.fill_(sim.ff.vec2(7.0, 7.0))
+        wp.launch(sim.k_solve.lagged_stage, dim=st.P - 1,
+                  inputs=[sim.model, st.x, st.v_last, st.x, st.radius, st.alive, st.trial_slot, sim.nbr, sim.nbr_count,
+                          st.trial_running, st.trial_g, st.trial_exit_half, st.trial_floor,
+                          sim.scalar(0.1), *sim._stage_coefficients(1), sim._reverse(1)],
+                  outputs=[v_out, sim.ksum, x_out], block_dim=launch_block_dim(STAGE_LAUNCH_BOUNDS))  # fmt: skip
+        written = v_out.numpy()
+    assert (written[0] == 7.0).all() and not (written[-1] == 7.0).all()
