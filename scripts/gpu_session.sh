@@ -9,6 +9,7 @@
 #   bash scripts/gpu_session.sh campaigns2  the second session's: finish archive/in_progress, N = 200 at g = 3e-3
 #   bash scripts/gpu_session.sh base        bench speed of the carried baseline wheel (.whlbase) at 1024 x 800
 #   bash scripts/gpu_session.sh variant DIR the same for the wheel in DIR (a build with one constant changed)
+#   bash scripts/gpu_session.sh ab R SPEC.. R rounds of `variant` over SPECs TAG:DIR[:ENV=V,...] (ab.log)
 #   bash scripts/gpu_session.sh campaigns3  the third's: the 800-particle grid again (from its checkpoints),
 #                                           200 particles at g = 1e-3 with the implicit method (dt 10)
 #   bash scripts/gpu_session.sh campaigns5  800 particles at g = 1e-3 and 3e-3 (implicit, 60 trials per w/d)
@@ -84,6 +85,18 @@ variant)
   python3 -m pip install -q --no-index --no-deps --no-compile --target "/tmp/site$name" "$2"/*.whl
   (cd /tmp && PYTHONPATH="/tmp/site$name:/tmp/warp-site" timeout "${3:-120}" "/tmp/site$name/bin/hopper" bench speed --device cuda \
      --particles 800 --trials "${TRIALS:-1024}" --solvers "${4:-lagged}" --steps "${STEPS:-200}" --out "$CAMP/bench${name}_$stamp") 2>&1 | tail -n 12 | tee "$CAMP/bench${name}_$stamp.log"
+  ;;
+ab)
+  # ab ROUNDS TAG:DIR[:ENV=V,...] ...: `variant` (STEPS steps) of each spec in turn, ROUNDS times,
+  # one line each in $CAMP/ab.log (same-sitting A/B of wheels and environment knobs)
+  rounds=$2; shift 2
+  for r in $(seq "$rounds"); do
+    for spec in "$@"; do
+      IFS=: read -r tag dir envs <<< "$spec"
+      line=$(env ${envs//,/ } TAG="_$tag" bash "$SELF" variant "$dir" 45 2>&1 | grep 'particle-steps/s$')
+      echo "$(date +%H:%M:%S) $tag ${envs:-} $line" | tee -a "$CAMP/ab.log"
+    done
+  done
   ;;
 campaigns3)
   # the third session's plan (docs/gpu.md): the 800-particle g = 1e-2 grid from
