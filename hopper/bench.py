@@ -137,7 +137,37 @@ def loop_profile(config: SimConfig, device: str, n_particles: int, n_trials: int
         "device_name": sim.device.name, "n_particles": n_particles, "trials_per_launch": n_trials, "steps": steps,
         "wall_s": wall, "seconds": dict(seconds), "other_s": wall - sum(seconds.values()),
         "chunks": calls["launch_steps"], "steps_per_s_in_launches": steps / seconds["launch_steps"],
+        "rebuild_parts_ms": rebuild_parts(sim),
     }  # fmt: skip
+
+
+def rebuild_parts(sim, repeats: int = 20) -> dict:
+    """Median milliseconds of each part of a neighbour-list rebuild (Simulation.rebuild_lists's
+    launches, each timed to its end on the device): lifting the points, the hash grid's
+    build (sort and cell ranges), the lists' build, and reading the longest list back."""
+    import warp as wp
+
+    st, k = sim.state, sim.k_nbr
+    parts = {
+        "lift_points": lambda: wp.launch(k.lift_points, dim=st.P, inputs=[st.x, st.alive, st.trial_slot, st.T, sim.cell, sim.points]),
+        "grid_build": lambda: sim.grid.build(sim.points, sim.cell),
+        "build_lists": lambda: wp.launch(
+            k.build_lists, dim=st.P,
+            inputs=[sim.grid.id, sim.points, st.x, st.alive, st.trial_slot, st.trial_running, sim.scalar(sim.cutoff),
+                    float(sim.cutoff + 1e-3)],
+            outputs=[sim.nbr, sim.nbr_count, sim.x_ref, sim.overflow]),
+        "read_back": lambda: int(sim.overflow.numpy()[0]),
+    }  # fmt: skip
+    times: dict = {name: [] for name in parts}
+    with wp.ScopedDevice(sim.device):
+        for _ in range(repeats):
+            for name, part in parts.items():
+                wp.synchronize_device(sim.device)
+                t0 = time.perf_counter()
+                part()
+                wp.synchronize_device(sim.device)
+                times[name].append(1e3 * (time.perf_counter() - t0))
+    return {name: float(np.median(v)) for name, v in times.items()}
 
 
 def _timed_point(args) -> dict:

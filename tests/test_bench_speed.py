@@ -2,6 +2,7 @@
 
 from dataclasses import replace
 
+import numpy as np
 import pytest
 
 from hopper.bench import loop_profile, speed_point
@@ -32,3 +33,19 @@ def test_loop_profile_parts_add_up_to_the_run(lagged):
     assert sum(parts.values()) + prof["other_s"] == pytest.approx(prof["wall_s"])
     assert prof["chunks"] >= 2  # chunk lengths grow from the warm-up's: 40 steps are several
     assert prof["steps_per_s_in_launches"] == pytest.approx(40 / parts["launch_steps"])
+
+
+def test_rebuild_parts_time_the_rebuild_that_the_run_does(lagged):
+    """rebuild_parts times rebuild_lists's own launches: rerun on a state whose lists
+    are fresh, they build the very same lists."""
+    from hopper.bench import dense_batch, rebuild_parts
+
+    sim = dense_batch(lagged, "cpu", 60, 2)
+    sim.rebuild_lists()
+    before = sim.nbr.numpy().copy(), sim.nbr_count.numpy().copy()
+    parts = rebuild_parts(sim, repeats=3)
+    assert set(parts) == {"lift_points", "grid_build", "build_lists", "read_back"}
+    assert all(v > 0 for v in parts.values())
+    np.testing.assert_array_equal(sim.nbr_count.numpy(), before[1])
+    np.testing.assert_array_equal(sim.nbr.numpy(), before[0])
+    assert before[1].sum() > 0
