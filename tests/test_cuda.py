@@ -50,3 +50,19 @@ def test_cuda_block_steps_match_the_per_particle_kernels(monkeypatch):
         assert abs(a.steps - b.steps) <= 0.01 * b.steps
         if a.steps == b.steps:
             np.testing.assert_allclose(a.final_positions, b.final_positions, rtol=0, atol=1e-9)
+
+
+def test_cuda_alternating_sweeps_give_the_same_trials_bit_for_bit():
+    """ALTERNATE_SWEEPS changes only which thread takes which particle: on CUDA too
+    the same kernel code runs per particle, so the same trials to the last bit."""
+    cfg = config(40, solver="lagged", half_width=8.0)
+    specs = [TrialSpec(3.0, 0.05, 1), TrialSpec(0.6, 0.05, 2), TrialSpec(1.5, 0.05, 7)]
+    out = {}
+    for alternate in (False, True):
+        sim = Simulation(cfg, specs, "cuda")
+        sim.alternate_sweeps = alternate
+        out[alternate] = sim.run()
+    for a, b in zip(out[True], out[False]):
+        assert (a.outcome, a.steps, a.n_exited) == (b.outcome, b.steps, b.n_exited)
+        np.testing.assert_array_equal(a.exit_times, b.exit_times)
+        np.testing.assert_array_equal(a.final_positions, b.final_positions)
