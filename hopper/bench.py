@@ -143,21 +143,16 @@ def loop_profile(config: SimConfig, device: str, n_particles: int, n_trials: int
 
 def rebuild_parts(sim, repeats: int = 20) -> dict:
     """Median milliseconds of each part of a neighbour-list rebuild (Simulation.rebuild_lists's
-    launches, each timed to its end on the device): lifting the points, the hash grid's
+    own calls, each timed to its end on the device): lifting the points, the hash grid's
     build (sort and cell ranges), the lists' build, and reading the longest list back."""
     import warp as wp
 
-    st, k = sim.state, sim.k_nbr
     parts = {
-        "lift_points": lambda: wp.launch(k.lift_points, dim=st.P, inputs=[st.x, st.alive, st.trial_slot, st.T, sim.cell, sim.points]),
+        "lift_points": sim.lift_points,
         "grid_build": lambda: sim.grid.build(sim.points, sim.cell),
-        "build_lists": lambda: wp.launch(
-            k.build_lists, dim=st.P,
-            inputs=[sim.grid.id, sim.points, st.x, st.alive, st.trial_slot, st.trial_running, sim.scalar(sim.cutoff),
-                    float(sim.cutoff + 1e-3)],
-            outputs=[sim.nbr, sim.nbr_count, sim.x_ref, sim.overflow]),
+        "build_lists": sim.build_lists,
         "read_back": lambda: int(sim.overflow.numpy()[0]),
-    }  # fmt: skip
+    }
     times: dict = {name: [] for name in parts}
     with wp.ScopedDevice(sim.device):
         for _ in range(repeats):

@@ -329,19 +329,30 @@ class Simulation:
         self.grid = wp.HashGrid(dims[0], dims[1], 3 * T + 1, device=dev)  # + 1: removed particles' plane
 
     # -- neighbour lists ------------------------------------------------------------
+    def lift_points(self) -> None:
+        """A rebuild's first part: every particle's point in the hash grid (its trial's plane)."""
+        st = self.state
+        wp.launch(self.k_nbr.lift_points, dim=st.P, inputs=[st.x, st.alive, st.trial_slot, st.T, self.cell, self.points])
+
+    def build_lists(self) -> None:
+        """A rebuild's third part, after the grid's build: the lists from the grid, and
+        the longest list seen into self.overflow."""
+        st = self.state
+        self.overflow.zero_()
+        wp.launch(
+            self.k_nbr.build_lists,
+            dim=st.P,
+            inputs=[self.grid.id, self.points, st.x, st.alive, st.trial_slot, st.trial_running,
+                    self.scalar(self.cutoff), float(self.cutoff + 1e-3)],
+            outputs=[self.nbr, self.nbr_count, self.x_ref, self.overflow],
+        )  # fmt: skip
+
     def rebuild_lists(self) -> None:
         st = self.state
         while True:
-            wp.launch(self.k_nbr.lift_points, dim=st.P, inputs=[st.x, st.alive, st.trial_slot, st.T, self.cell, self.points])
+            self.lift_points()
             self.grid.build(self.points, self.cell)
-            self.overflow.zero_()
-            wp.launch(
-                self.k_nbr.build_lists,
-                dim=st.P,
-                inputs=[self.grid.id, self.points, st.x, st.alive, st.trial_slot, st.trial_running,
-                        self.scalar(self.cutoff), float(self.cutoff + 1e-3)],
-                outputs=[self.nbr, self.nbr_count, self.x_ref, self.overflow],
-            )  # fmt: skip
+            self.build_lists()
             longest = int(self.overflow.numpy()[0])
             if longest <= self.max_nbr:
                 return
