@@ -49,22 +49,28 @@ wp.config.log_level = wp.LOG_WARNING  # no banner or module-load lines on the CL
 
 MAX_CHUNK_STEPS = 400
 """Most steps between two neighbour-list rebuilds."""
-CHUNK_REACH = float(os.environ.get("HOPPER_CHUNK_REACH", "0.2"))
+CHUNK_REACH = float(os.environ.get("HOPPER_CHUNK_REACH", "0.3"))
 """A chunk is sized so that the fastest particle of the last chunk would cover
 this fraction of the skin in it: a list goes stale at skin/2, and a stale chunk
 is rolled back and redone 4x shorter.  Results never depend on it (sums run over
 sorted lists; a stale chunk is redone), only speed: fewer rebuilds against more
-roll-backs.  The environment's HOPPER_CHUNK_REACH sets it (A/B runs)."""
+roll-backs.  0.3 since session 35: on an H100 at 1024 x 800 (lagged RK4, dense
+pile, with ALTERNATE_SWEEPS and the slotless stage kernels) 0.2 ran 1.95-1.98e9
+particle-steps/s, 0.3 and 0.4 2.03-2.08e9, 0.5 1.94e9 and 0.6 1.5e9 (roll-backs);
+0.3 keeps the margin below that cliff (BENCHMARKS.md, thirty-fifth session).  The
+environment's HOPPER_CHUNK_REACH sets it (A/B runs)."""
 
-ALTERNATE_SWEEPS = os.environ.get("HOPPER_ALTERNATE_SWEEPS", "0") == "1"
+ALTERNATE_SWEEPS = os.environ.get("HOPPER_ALTERNATE_SWEEPS", "1") == "1"
 """Whether the lagged solver's RK stages walk the particles in alternating
 directions (stage s of a step from the last particle when s is odd): a stage then
 begins with the particles whose data the stage before touched last, which may
 still sit in the GPU's L2 cache (a stage streams ~150 MB at 1024 x 800, the L2
 holds 50 MB).  Each particle's arithmetic is the same either way, so results are
 bit-identical (tests/test_engine.py); only the order in which threads take
-particles changes.  Off by default until measured on a GPU; the environment's
-HOPPER_ALTERNATE_SWEEPS=1 turns it on (A/B runs)."""
+particles changes.  On by default since session 35: on an H100 at 1024 x 800 it
+took the lagged RK4 bench from 1.65-1.87e9 to 1.87-1.92e9 particle-steps/s, and
+with the slotless stage kernels from 1.83-1.89e9 to 1.80-1.98e9 (BENCHMARKS.md,
+thirty-fifth session).  HOPPER_ALTERNATE_SWEEPS=0 turns it off (A/B runs)."""
 
 BLOCK_STEPS = os.environ.get("HOPPER_BLOCK_STEPS", "0")
 """Whether the lagged solver's explicit RK methods of >= 2 stages run as one
@@ -383,7 +389,7 @@ class Simulation:
         wp.launch(
             self.k_solve.lagged_stage,
             dim=st.P,
-            inputs=[self.model, x_in, v_in, st.x, st.radius, st.alive, st.trial_slot, self.nbr, self.nbr_count,
+            inputs=[self.model, x_in, v_in, st.x, st.radius, st.alive, st.N, self.nbr, self.nbr_count,
                     st.trial_running, st.trial_g, st.trial_exit_half, st.trial_floor,
                     self.scalar(self.config.numerics.dt), *self._stage_coefficients(s), self._reverse(s)],
             outputs=[v_out, self.ksum, x_out],
@@ -541,7 +547,7 @@ class Simulation:
             wp.launch(
                 self.k_int.lagged_last_stage,
                 dim=st.P,
-                inputs=[self.model, x_in, v_in, st.trial_slot, self.nbr, self.nbr_count, st.trial_running, st.trial_g,
+                inputs=[self.model, x_in, v_in, st.N, self.nbr, self.nbr_count, st.trial_running, st.trial_g,
                         st.trial_exit_half, st.trial_floor, self.ksum, S(self.tableau.b[last]), self._reverse(last), end],
                 block_dim=launch_block_dim(LAST_STAGE_LAUNCH_BOUNDS),
             )  # fmt: skip

@@ -255,7 +255,7 @@ def integrate_kernels(scalar):
         m: Model,
         x_in: wp.array(dtype=vec2),  # last stage's positions [<R>], (P,)
         v_nbr: wp.array(dtype=vec2),  # previous stage's velocities [<R>/time], (P,)
-        trial_slot: wp.array(dtype=wp.int32),  # (P,)
+        n_per_trial: int,  # N: particle i belongs to trial i // N
         nbr: wp.array2d(dtype=wp.int32),
         nbr_count: wp.array(dtype=wp.int32),
         trial_running: wp.array(dtype=wp.int32),  # (T,)
@@ -276,8 +276,8 @@ def integrate_kernels(scalar):
         particle i, so committing in place is safe."""
         i = wp.tid()
         if reverse != 0:
-            i = trial_slot.shape[0] - 1 - i
-        t = trial_slot[i]
+            i = x_in.shape[0] - 1 - i
+        t = i // n_per_trial
         if e.alive[i] == 0 or trial_running[t] == 0:
             return
         lagged_last_row(i, t, m, x_in, v_nbr, nbr, nbr_count, trial_g[t], trial_exit_half[t], trial_floor[t], ksum, b_stage, e)

@@ -228,7 +228,7 @@ def solve_kernels(scalar):
         x0: wp.array(dtype=vec2),  # positions at the start of the step, (P,)
         radius: wp.array(dtype=scalar),  # (P,)
         alive: wp.array(dtype=wp.int32),  # (P,)
-        trial_slot: wp.array(dtype=wp.int32),  # (P,)
+        n_per_trial: int,  # N: particle i belongs to trial i // N
         nbr: wp.array2d(dtype=wp.int32),
         nbr_count: wp.array(dtype=wp.int32),
         trial_running: wp.array(dtype=wp.int32),  # (T,)
@@ -248,10 +248,10 @@ def solve_kernels(scalar):
         i = wp.tid()
         if reverse != 0:
             i = x0.shape[0] - 1 - i
-        if skip(i, alive, trial_slot, trial_running) != 0:
+        t = i // n_per_trial
+        if alive[i] == 0 or trial_running[t] == 0:
             rest_row(i, x0, v_out, x_out)
             return
-        t = trial_slot[i]
         lagged_row(i, m, x_in, v_nbr, x0, radius, nbr, nbr_count, trial_g[t], trial_exit_half[t], trial_floor[t],
                    dt, a_next, b_stage, first, last, v_out, ksum, x_out)  # fmt: skip
 

@@ -203,6 +203,7 @@ def _():
 
     base = preset("paper")
     out = {}
+    default_reach = engine.CHUNK_REACH
     for skin, reach in ((0.5, 0.2), (0.5, 0.4), (1.0, 0.2), (1.0, 0.4)):
         engine.CHUNK_REACH = reach
         cfg = replace(base, numerics=replace(base.numerics, solver="lagged", skin=skin))
@@ -240,24 +241,25 @@ def _():
             "mean_list_length": float(sim.nbr_count.numpy().mean()),
             "graph_particle_steps_per_s": 1024 * 800 / graph_step, "run_particle_steps_per_s": 1024 * 800 / run_step,
         }
-    engine.CHUNK_REACH = 0.2
+    engine.CHUNK_REACH = default_reach
     return out
 
 
 @section("loop_profile")
 def _():
     """run()'s wall time by part at 1024 x 800 (lagged RK4, 1,000 steps, as `hopper
-    bench speed`), at the default chunk reach and at twice it."""
+    bench speed`), at the chunk reaches 0.2, 0.3 (the default since session 35) and 0.4."""
     import hopper.engine as engine
     from hopper.bench import loop_profile
 
     base = preset("paper")
     cfg = replace(base, numerics=replace(base.numerics, solver="lagged"))
     out = {}
-    for reach in (0.2, 0.4):
+    default_reach = engine.CHUNK_REACH
+    for reach in (0.2, 0.3, 0.4):
         engine.CHUNK_REACH = reach
         out[f"reach {reach}"] = loop_profile(cfg, "cuda", 800, 1024, 1000)
-    engine.CHUNK_REACH = 0.2
+    engine.CHUNK_REACH = default_reach
     return out
 
 

@@ -197,7 +197,7 @@ def test_alternating_sweeps_give_the_same_trials_bit_for_bit(integrator):
         x_in, v_in, x_out, v_out = sim._stage_buffers(1)
         v_out.fill_(sim.ff.vec2(7.0, 7.0))
         wp.launch(sim.k_solve.lagged_stage, dim=st.P - 1,
-                  inputs=[sim.model, st.x, st.v_last, st.x, st.radius, st.alive, st.trial_slot, sim.nbr, sim.nbr_count,
+                  inputs=[sim.model, st.x, st.v_last, st.x, st.radius, st.alive, st.N, sim.nbr, sim.nbr_count,
                           st.trial_running, st.trial_g, st.trial_exit_half, st.trial_floor,
                           sim.scalar(0.1), *sim._stage_coefficients(1), sim._reverse(1)],
                   outputs=[v_out, sim.ksum, x_out], block_dim=launch_block_dim(STAGE_LAUNCH_BOUNDS))  # fmt: skip
