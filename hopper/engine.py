@@ -55,9 +55,11 @@ this fraction of the skin in it: a list goes stale at skin/2, and a stale chunk
 is rolled back and redone 4x shorter.  Results never depend on it (sums run over
 sorted lists; a stale chunk is redone), only speed: fewer rebuilds against more
 roll-backs.  0.3 since session 35: on an H100 at 1024 x 800 (lagged RK4, dense
-pile, with ALTERNATE_SWEEPS and the slotless stage kernels) 0.2 ran 1.95-1.98e9
+pile, with ALTERNATE_SWEEPS and i // N stage kernels) 0.2 ran 1.80-1.98e9
 particle-steps/s, 0.3 and 0.4 2.03-2.08e9, 0.5 1.94e9 and 0.6 1.5e9 (roll-backs);
-0.3 keeps the margin below that cliff (BENCHMARKS.md, thirty-fifth session).  The
+0.3 keeps a margin below that cliff.  In real trials (scripts/reach_counts.py: 8
+trials of 100 particles, g = 1e-2) 0.3 took a third fewer rebuilds than 0.2 for
+138 redone steps in 535,000 (BENCHMARKS.md, thirty-fifth session).  The
 environment's HOPPER_CHUNK_REACH sets it (A/B runs)."""
 
 ALTERNATE_SWEEPS = os.environ.get("HOPPER_ALTERNATE_SWEEPS", "1") == "1"
@@ -68,9 +70,9 @@ still sit in the GPU's L2 cache (a stage streams ~150 MB at 1024 x 800, the L2
 holds 50 MB).  Each particle's arithmetic is the same either way, so results are
 bit-identical (tests/test_engine.py); only the order in which threads take
 particles changes.  On by default since session 35: on an H100 at 1024 x 800 it
-took the lagged RK4 bench from 1.65-1.87e9 to 1.87-1.92e9 particle-steps/s, and
-with the slotless stage kernels from 1.83-1.89e9 to 1.80-1.98e9 (BENCHMARKS.md,
-thirty-fifth session).  HOPPER_ALTERNATE_SWEEPS=0 turns it off (A/B runs)."""
+took the lagged RK4 bench from a mean of 1.78e9 to 1.89e9 particle-steps/s, and
+with the i // N stage kernels from 1.86e9 to 1.93e9 (BENCHMARKS.md, thirty-fifth
+session).  HOPPER_ALTERNATE_SWEEPS=0 turns it off (A/B runs)."""
 
 BLOCK_STEPS = os.environ.get("HOPPER_BLOCK_STEPS", "0")
 """Whether the lagged solver's explicit RK methods of >= 2 stages run as one
