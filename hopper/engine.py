@@ -156,6 +156,9 @@ class BatchState:
         # particles
         self.x = wp.array(positions.astype(np_scalar), dtype=vec2, device=device)
         self.radius = const(radii.astype(np_scalar), scalar)
+        # trial t owns slots t*N ... t*N + N - 1 for the whole run (particles that leave
+        # are masked, never moved): the lagged stage kernels take i // N instead of
+        # loading trial_slot[i]
         self.trial_slot = const(np.repeat(np.arange(T, dtype=np.int32), self.N), wp.int32)
         self.alive = const(np.ones(P, np.int32), wp.int32)
         self.exited = zeros(wp.int32)
