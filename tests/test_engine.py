@@ -203,3 +203,39 @@ def test_alternating_sweeps_give_the_same_trials_bit_for_bit(integrator):
                   outputs=[v_out, sim.ksum, x_out], block_dim=launch_block_dim(STAGE_LAUNCH_BOUNDS))  # fmt: skip
         written = v_out.numpy()
     assert (written[0] == 7.0).all() and not (written[-1] == 7.0).all()
+
+
+def test_chunk_reach_changes_only_how_often_lists_are_rebuilt(monkeypatch):
+    """CHUNK_REACH sizes the chunks between neighbour-list rebuilds; a chunk whose
+    list went stale is rolled back and redone shorter.  Longer chunks mean fewer
+    rebuilds until, at a reach past the list's half-skin margin, chunks are redone
+    (and their rebuilds with them); every reach gives the same trials to the last bit."""
+    import hopper.engine as engine
+
+    cfg = config(40, solver="lagged", half_width=8.0)
+    specs = [TrialSpec(3.0, G, 1), TrialSpec(0.6, G, 2), TrialSpec(1.5, G, 7)]
+    results, counts = {}, {}
+    for reach in (0.2, 0.3, 1.5):
+        monkeypatch.setattr(engine, "CHUNK_REACH", reach)
+        sim = Simulation(cfg, specs, "cpu")
+        count = counts[reach] = {"rebuilds": 0, "rollbacks": 0}
+        rebuild, restore = sim.rebuild_lists, sim.state.restore
+
+        def counted_rebuild(count=count, rebuild=rebuild):
+            count["rebuilds"] += 1
+            rebuild()
+
+        def counted_restore(snap, count=count, restore=restore):
+            count["rollbacks"] += 1
+            restore(snap)
+
+        sim.rebuild_lists, sim.state.restore = counted_rebuild, counted_restore
+        results[reach] = sim.run()
+    assert counts[0.2]["rebuilds"] > counts[0.3]["rebuilds"]
+    assert counts[1.5]["rollbacks"] > counts[0.3]["rollbacks"]
+    assert {r.outcome for r in results[0.3]} >= {"drained", "clogged"}
+    for reach in (0.3, 1.5):
+        for a, b in zip(results[reach], results[0.2]):
+            assert (a.outcome, a.steps, a.n_exited) == (b.outcome, b.steps, b.n_exited)
+            np.testing.assert_array_equal(a.exit_times, b.exit_times)
+            np.testing.assert_array_equal(a.final_positions, b.final_positions)
