@@ -24,7 +24,6 @@ import numpy as np
 import warp as wp
 
 from hopper.config import ConfigError, SimConfig, validate
-from hopper.kernels.block import block_dim_for, block_kernels
 from hopper.kernels.forces import WALL_INVERSE, WALL_LINEAR, force_functions
 from hopper.kernels.integrate import (
     CHATTER,
@@ -73,30 +72,6 @@ particles changes.  On by default since session 35: on an H100 at 1024 x 800 it
 took the lagged RK4 bench from a mean of 1.78e9 to 1.89e9 particle-steps/s, and
 with the i // N stage kernels from 1.86e9 to 1.93e9 (BENCHMARKS.md, thirty-fifth
 session).  HOPPER_ALTERNATE_SWEEPS=0 turns it off (A/B runs)."""
-
-BLOCK_STEPS = os.environ.get("HOPPER_BLOCK_STEPS", "0")
-"""Whether the lagged solver's explicit RK methods of >= 2 stages run as one
-block-per-trial launch per chunk (kernels/block.py) instead of seven per-particle
-launches a step.  Bit-identical either way on the CPU (tests/test_engine.py).
-"0" (the default): never — measured on an H200 at 1024 x 800 the block path ran
-1.2e9 particle-steps/s against 1.79e9 for the per-particle kernels (BENCHMARKS.md,
-session 8), and on the CPU it gained nothing beyond the noise.  "1": always.
-"auto": on the CPU, and on CUDA with at least BLOCK_MIN_WAVES trials per SM.  The
-environment's HOPPER_BLOCK_STEPS sets it (A/B runs).  The exact and implicit
-solvers, and Euler, always take the per-particle path."""
-BLOCK_MIN_WAVES = 2
-"""Trials per SM from which "auto" takes the block path on CUDA."""
-
-
-def use_block_steps(device: wp.context.Device, n_trials: int, mode: str | bool | None = None) -> bool:
-    """The BLOCK_STEPS decision for a batch of n_trials on device."""
-    mode = str(BLOCK_STEPS if mode is None else mode).lower()
-    if mode in ("0", "false", "no", "off"):
-        return False
-    if mode in ("1", "true", "yes", "on"):
-        return True
-    return device.is_cpu or n_trials >= BLOCK_MIN_WAVES * device.sm_count
-
 
 @dataclass(frozen=True)
 class TrialSpec:
@@ -257,7 +232,6 @@ class Simulation:
             self._setup_scratch()
         self.wall_time = 0.0
         self._step_graph = None
-        self._block_args = None  # lagged_block_steps' arguments but n_steps (built at first use)
         if save_every is not None and save_every < 1:
             raise ConfigError(f"save_every must be a positive number of steps, got {save_every}")
         self.save_every = save_every
@@ -265,9 +239,6 @@ class Simulation:
         self._frame_steps: list[list[int]] = [[] for _ in self.trials]
         self._reported = np.zeros(len(self.trials), dtype=bool)  # handed to on_finished
         self._chunk = 1  # steps per chunk (between list rebuilds and host checks); grows to MAX_CHUNK_STEPS
-        num = config.numerics
-        self.block_steps = (num.solver == "lagged" and num.integrator != "implicit" and self.tableau.stages > 1
-                            and use_block_steps(self.device, len(self.trials)))  # fmt: skip
         self._snapshot: dict | None = None  # roll-back buffers, allocated once
         self.alternate_sweeps = ALTERNATE_SWEEPS  # set before the first step (the step graph captures it)
 
@@ -294,8 +265,7 @@ class Simulation:
         st, S, dev = self.state, self.scalar, self.device
         vec2 = self.ff.vec2
         P, T = st.P, st.T
-        # stage positions / velocities, ping-pong rows (2, P): the block kernel indexes
-        # the rows, the per-particle stages take them as two arrays
+        # stage positions / velocities, ping-pong rows (2, P)
         self.x_stage = wp.zeros((2, P), dtype=vec2)
         self.v_stage = wp.zeros((2, P), dtype=vec2)
         self.xbuf = [self.x_stage[0], self.x_stage[1]]
@@ -370,7 +340,6 @@ class Simulation:
             self.max_nbr = longest + 8
             self.nbr = wp.zeros((st.P, self.max_nbr), dtype=wp.int32, device=self.device)
             self._step_graph = None  # the captured step holds the old list's pointer
-            self._block_args = None
 
     # -- one step -------------------------------------------------------------------
     def _stage_buffers(self, s: int):
@@ -592,22 +561,9 @@ class Simulation:
         return u
 
     def launch_steps(self, n: int) -> None:
-        """n steps of every running trial: one block-per-trial launch (block_steps),
-        else n replays of the captured step."""
-        if not self.block_steps:
-            for _ in range(n):
-                self.launch_step()
-            return
-        st, tab = self.state, self.tableau
-        bd = 1 if self.device.is_cpu else block_dim_for(st.N)
-        if self._block_args is None:
-            a_next, b_stage = zip(*(self._stage_coefficients(s)[:2] for s in range(tab.stages)))
-            self._block_args = [
-                self.model, self._step_end(), self._trial_update(), self.x_stage, self.v_stage, self.ksum, self.nbr,
-                self.nbr_count, st.trial_g, st.trial_exit_half, wp.array([float(a) for a in a_next], dtype=self.scalar),
-                wp.array([float(b) for b in b_stage], dtype=self.scalar), tab.stages, st.N,
-            ]  # fmt: skip
-        wp.launch_tiled(block_kernels(self.scalar, bd), dim=[st.T], inputs=[*self._block_args, n], block_dim=bd)
+        """n steps of every running trial (n replays of the captured step)."""
+        for _ in range(n):
+            self.launch_step()
 
     # -- diagnostics (tests, analysis of states) -----------------------------------------
     def force_and_diagonal(self) -> tuple[np.ndarray, np.ndarray]:

@@ -228,7 +228,7 @@ def integrate_kernels(scalar):
         e: StepEnd,
     ):
         """The lagged solver's last RK stage of running particle i and its commit
-        (lagged_last_stage's body, shared with kernels/block.py)."""
+        (lagged_last_stage's body)."""
         force, diag, vsum = gather(i, x_in, v_nbr, e.radius, nbr, nbr_count, g, exit_half, floor_on, m)
         v = (force + vsum) / diag
         ks = ksum[i] + b_stage * v

@@ -213,8 +213,7 @@ def solve_kernels(scalar):
         ksum: wp.array(dtype=vec2),
         x_out: wp.array(dtype=vec2),
     ):
-        """One lagged RK stage of running particle i (lagged_stage's body, shared
-        with the per-trial block kernel of kernels/block.py)."""
+        """One lagged RK stage of running particle i (lagged_stage's body)."""
         force, diag, vsum = gather(i, x_in, v_nbr, radius, nbr, nbr_count, g, exit_half, floor_on, m)
         v = (force + vsum) / diag
         v_out[i] = v

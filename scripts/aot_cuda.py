@@ -7,7 +7,7 @@ device time per precision and wheel.  NVRTC ships inside the warp-lang wheel, so
 CUDA binaries can be built here: a tiny float64 simulation registers the kernels
 exactly as a campaign does (the module hash depends on the set of kernels in it),
 then `wp.compile_aot_module` writes cubin and PTX for ARCH into the kernel cache,
-which `scripts/gpu_session.sh setup` carries to the GPU machine (docs/gpu.md).
+which can then be carried to the GPU machine (docs/gpu.md).
 """
 
 import sys
@@ -27,12 +27,4 @@ for integrator, dt in (("rk4", 0.1), ("implicit", 10.0)):
 for name in ("hopper.kernels.integrate", "hopper.kernels.neighbors", "hopper.kernels.solve"):
     for use_ptx in (False, True):
         for path in wp.compile_aot_module(name, arch=arch, use_ptx=use_ptx):
-            print(path)
-# the block-per-trial step kernel: a module of its own, built per block size
-from hopper.kernels.block import BLOCK_DIMS, block_kernels  # noqa: E402
-
-for block_dim in BLOCK_DIMS:  # every size a launch may choose (N = 800: 160; tests' small scenes: others)
-    module = block_kernels(wp.float64, block_dim).module
-    for use_ptx in (False, True):
-        for path in wp.compile_aot_module(module, arch=arch, use_ptx=use_ptx):
             print(path)

@@ -30,21 +30,3 @@ def random_pile(rng, n, spread=8.0, height=12.0):
     r = np.clip(1.0 + 0.1 * rng.standard_normal(n), 0.7, 1.3)
     x = np.column_stack([rng.uniform(-spread, spread, n), rng.uniform(-1.5, height, n)])
     return x, r
-
-
-BOTH_PATHS_TRIALS = [TrialSpec(3.0, 0.05, 1), TrialSpec(0.6, 0.05, 2), TrialSpec(1.5, 0.08, 3)]
-"""A drain, a clog and a third trial ending mid-chunk (40 particles, X = 8)."""
-
-
-def run_both_step_paths(cfg, device, monkeypatch):
-    """BOTH_PATHS_TRIALS run with the block-per-trial kernel and with the per-particle
-    kernels: {True: results (block), False: results (per-particle)}."""
-    import hopper.engine as engine
-
-    out = {}
-    for block in (True, False):
-        monkeypatch.setattr(engine, "BLOCK_STEPS", "1" if block else "0")
-        sim = Simulation(cfg, BOTH_PATHS_TRIALS, device)
-        assert sim.block_steps is block
-        out[block] = sim.run()
-    return out

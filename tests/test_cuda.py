@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import warp as wp
 
-from helpers_sim import config, constructed, random_pile, run_both_step_paths
+from helpers_sim import config, constructed, random_pile
 from hopper.engine import Simulation, TrialSpec
 
 wp.init()
@@ -38,18 +38,6 @@ def test_cuda_trial_repeats_and_is_batch_invariant(solver):
         assert (other.outcome, other.steps) == (alone.outcome, alone.steps)
         np.testing.assert_array_equal(other.exit_times, alone.exit_times)
         np.testing.assert_array_equal(other.final_positions, alone.final_positions)
-
-
-def test_cuda_block_steps_match_the_per_particle_kernels(monkeypatch):
-    """The block-per-trial kernel against the per-particle launches on CUDA: the
-    same outcomes and steps, positions to rounding (the same functions in
-    different kernels may contract differently into FMAs)."""
-    out = run_both_step_paths(config(40, solver="lagged", half_width=8.0), "cuda", monkeypatch)
-    for a, b in zip(out[True], out[False]):
-        assert (a.outcome, a.n_exited) == (b.outcome, b.n_exited)
-        assert abs(a.steps - b.steps) <= 0.01 * b.steps
-        if a.steps == b.steps:
-            np.testing.assert_allclose(a.final_positions, b.final_positions, rtol=0, atol=1e-9)
 
 
 def test_cuda_alternating_sweeps_give_the_same_trials_bit_for_bit():

@@ -5,7 +5,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from helpers_sim import config, run_both_step_paths
+from helpers_sim import config
 from hopper.config import ConfigError
 from hopper.engine import Simulation, TrialSpec
 
@@ -140,31 +140,6 @@ def test_trials_are_handed_over_as_they_end(small):
         assert (early.outcome, early.steps, early.n_remaining) == (r.outcome, r.steps, r.n_remaining)
         np.testing.assert_array_equal(early.final_positions, r.final_positions)
         np.testing.assert_array_equal(early.exit_times, r.exit_times)
-
-
-@pytest.mark.parametrize("integrator", ["rk4", "heun"])
-def test_block_per_trial_steps_match_the_per_particle_kernels_bit_for_bit(integrator, monkeypatch):
-    """kernels/block.py runs whole chunks with one block per trial; the per-particle
-    kernels run each stage as a launch.  Same functions, same order: the same
-    trials to the last bit (a drain, a clog and a third trial ending mid-chunk)."""
-    results = run_both_step_paths(config(40, solver="lagged", integrator=integrator, half_width=8.0), "cpu", monkeypatch)
-    assert {r.outcome for r in results[True]} >= {"drained", "clogged"}
-    for a, b in zip(results[True], results[False]):
-        assert (a.outcome, a.steps, a.n_exited) == (b.outcome, b.steps, b.n_exited)
-        np.testing.assert_array_equal(a.exit_times, b.exit_times)
-        np.testing.assert_array_equal(a.final_positions, b.final_positions)
-
-
-def test_block_steps_auto_takes_the_block_path_only_with_trials_enough_for_every_sm():
-    from types import SimpleNamespace
-
-    from hopper.engine import BLOCK_MIN_WAVES, use_block_steps
-
-    h100 = SimpleNamespace(is_cpu=False, sm_count=132)
-    assert use_block_steps(h100, 1024, "auto") and use_block_steps(h100, BLOCK_MIN_WAVES * 132, "auto")
-    assert not use_block_steps(h100, 16, "auto")  # a few trials: per-particle launches fill the GPU
-    assert use_block_steps(SimpleNamespace(is_cpu=True, sm_count=0), 1, "auto")
-    assert use_block_steps(h100, 16, "1") and not use_block_steps(h100, 4096, "0")
 
 
 @pytest.mark.parametrize("integrator", ["rk4", "heun"])
