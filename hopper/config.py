@@ -65,6 +65,15 @@ class Physics:
     coupling_range: float = 1.0
     """Viscous coupling between pairs closer than coupling_range (R_i + R_j); the
     paper couples overlapping pairs (1.0), the 2017 code within 1.1."""
+    pair_list: str = "continuous"
+    """Which pairs interact (contact force and viscous coupling).
+    'continuous': every pair closer than coupling_range (R_i + R_j) at each force
+    evaluation (the paper's equations).  'weeks2017': the pairs that were closer
+    than coupling_range (R_i + R_j) when the 2017 code last refreshed its contact
+    list: at a step's start, once the distance fallen g t since the last refresh
+    exceeds 0.02 <R>, or since the last rebuild of its candidate list exceeds
+    0.2 <R> while flowing (0.002 while settling), and at the step after a removal
+    (docs/model.md)."""
 
 
 @dataclass(frozen=True)
@@ -81,6 +90,10 @@ class Numerics:
     """'exact': (C + bL) v = F by conjugate gradients to `tol` (the paper's model);
     'lagged': one Jacobi sweep with neighbours' velocities from the previous stage
     (the 2017 reference code)."""
+    lagged_start: str = "last_stage"
+    """Neighbours' velocities in the first RK stage of the lagged solver:
+    'last_stage': the previous step's last stage; 'step_mean': the previous step's
+    mean velocity sum_s b_s k_s (the 2017 code: its stored velocity)."""
     tol: float = 1e-8
     """Relative residual |F - A v| <= tol |F| per trial for the exact solver."""
     max_cg_iter: int = 200
@@ -104,7 +117,15 @@ class Protocol:
     clog_speed g under that floor, which includes the paper's 1e-10
     (docs/numerics.md)."""
     clog_component: str = "speed"
-    """'speed': |v| (paper); 'vy': |v_y| only (2017 code)."""
+    """'speed': |v| (paper), where v is the larger of the step's mean velocity and
+    its last stage's (so that a spurious fixed point of an unstable step is not
+    taken for rest); 'vy': |v_y| of the step's mean velocity (the 2017 code, for
+    the clog and the settle test alike)."""
+    check_every: float | None = None
+    """Distance fallen g t [<R>] between the tests for settling, clogging and
+    draining and the removal of particles below removal_y.  None: after every
+    step.  The 2017 code makes them only when it saves a frame, every
+    `overflowmax` = 0.4 by default (its first frame after its first step)."""
     removal_y: float = -10.0
     """Particles below this height leave the computation (five diameters down)."""
     max_time: float | None = None
@@ -167,25 +188,36 @@ INTEGRATORS = ("euler", "heun", "rk4", "implicit")
 SOLVERS = ("exact", "lagged")
 PRECISIONS = ("float64", "float32")
 WALL_LAWS = ("linear", "inverse")
+PAIR_LISTS = ("continuous", "weeks2017")
+LAGGED_STARTS = ("last_stage", "step_mean")
 CLOG_COMPONENTS = ("speed", "vy")
+
+
+WEEKS2017_WALL_ANGLE = 34.0 * 3.14159265 / math.pi
+"""The 2017 code's 34 degrees: it converts to radians with pi ~ 3.14159265, so its
+walls stand at 33.99999996 degrees (sines and cosines 1e-9 off, which its
+trajectories keep)."""
 
 
 def preset(name: str) -> SimConfig:
     """Named model variants on the same code path.
 
     - ``paper``: the model as the paper's Simulation Methods state it.
-    - ``weeks2017``: the group's 2017 reference code (DESIGN.md §7): lagged Jacobi
-      velocities, coupling within 1.1 (R_i + R_j), inverse wall law, |v_y| clog
-      test, slanted walls without side walls, an exit channel below the exit.
+    - ``weeks2017``: the group's 2017 reference code, hopperbub16 (docs/model.md
+      lists each detail and the test that pins it): lagged Jacobi velocities
+      started from the step's mean velocity, pairs within 1.1 (R_i + R_j) from a
+      contact list refreshed on the code's schedule, inverse wall law, |v_y| clog
+      and settle tests made every 0.4 of distance fallen, slanted walls without
+      side walls, an exit channel below the exit.
     """
     if name == "paper":
         return SimConfig(preset="paper")
     if name == "weeks2017":
         return SimConfig(
-            scene=Scene(half_width=None, outlet_walls=True),
-            physics=Physics(wall_law="inverse", coupling_range=1.1),
-            numerics=Numerics(solver="lagged"),
-            protocol=Protocol(clog_component="vy"),
+            scene=Scene(half_width=None, outlet_walls=True, wall_angle_deg=WEEKS2017_WALL_ANGLE),
+            physics=Physics(wall_law="inverse", coupling_range=1.1, pair_list="weeks2017"),
+            numerics=Numerics(solver="lagged", lagged_start="step_mean"),
+            protocol=Protocol(clog_component="vy", check_every=0.4),
             preset="weeks2017",
         )
     raise ConfigError(f"unknown preset {name!r}; choose one of: paper, weeks2017")
@@ -249,7 +281,11 @@ def validate(cfg: SimConfig) -> SimConfig:
         raise ConfigError(f"unknown wall law {p.wall_law!r}; choose one of: {', '.join(WALL_LAWS)}")
     if not (1.0 <= p.coupling_range <= 1.5):
         raise ConfigError(f"coupling_range must lie in [1, 1.5], got {p.coupling_range!r}")
+    if p.pair_list not in PAIR_LISTS:
+        raise ConfigError(f"unknown pair list {p.pair_list!r}; choose one of: {', '.join(PAIR_LISTS)}")
     _finite_positive("dt", n.dt)
+    if n.lagged_start not in LAGGED_STARTS:
+        raise ConfigError(f"unknown lagged start {n.lagged_start!r}; choose one of: {', '.join(LAGGED_STARTS)}")
     if n.integrator not in INTEGRATORS:
         raise ConfigError(f"unknown integrator {n.integrator!r}; choose one of: {', '.join(INTEGRATORS)}")
     if n.solver not in SOLVERS:
@@ -280,6 +316,8 @@ def validate(cfg: SimConfig) -> SimConfig:
                 f"(max speed/g ~ {floor / p.g:.1e}; measured in docs/numerics.md) and a clog would never be detected; "
                 f"use --precision float64, or a clog_speed of at least {floor / p.g:.1e}"
             )
+    if pr.check_every is not None:
+        _finite_positive("check_every", pr.check_every)
     if pr.max_time is not None:
         _finite_positive("max-time", pr.max_time)
     if pr.max_settle_time is not None:

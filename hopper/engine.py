@@ -24,12 +24,13 @@ import numpy as np
 import warp as wp
 
 from hopper.config import ConfigError, SimConfig, validate
-from hopper.kernels.forces import WALL_INVERSE, WALL_LINEAR, force_functions
+from hopper.kernels.forces import PAIRS_CONTINUOUS, PAIRS_LISTED, WALL_INVERSE, WALL_LINEAR, force_functions
 from hopper.kernels.integrate import (
     CHATTER,
     CHATTER_STEPS,
     CLOG_SPEED,
     CLOG_VY,
+    FLOWING,
     LAST_STAGE_LAUNCH_BOUNDS,
     SETTLING,
     STABILITY_BOUNDARY,
@@ -109,13 +110,41 @@ def resolve_device(name: str) -> wp.context.Device:
     return device
 
 
+MAX_PAIRS = 32
+"""Capacity of a particle's 2017-code contact list (pairs within 1.1 (R_i + R_j):
+at most ~10 in a pile of these radii)."""
+
+
+def first_check(check_every: float | None, g: float, dt: float) -> tuple[float, int]:
+    """(timer, due) of Protocol.check_every before a trial's first step: the 2017
+    code starts its frame timer at overflowmax + 1e-6, so its first step makes
+    the tests; kernels/integrate.py next_check then carries it, in the same
+    float64 arithmetic.  (0, 1) without check_every."""
+    if check_every is None:
+        return 0.0, 1
+    timer = (check_every + 0.000001) + g * dt
+    if timer > check_every:
+        return timer - check_every, 1
+    return timer, 0
+
+
 class BatchState:
     """Arrays of one batch.  Per-particle arrays have shape (P,), per-trial (T,).
 
     Units: positions [<R>], velocities [<R> / (b<R>/F0)], times [b<R>/F0].
     """
 
-    def __init__(self, scalar, device, positions: np.ndarray, radii: np.ndarray, trials: Sequence[TrialSpec], cfg: SimConfig):
+    def __init__(
+        self,
+        scalar,
+        device,
+        positions: np.ndarray,
+        radii: np.ndarray,
+        trials: Sequence[TrialSpec],
+        cfg: SimConfig,
+        velocities: np.ndarray | None = None,
+        opened: bool = False,
+    ):
         T = len(trials)
         P = positions.shape[0]
         vec2 = force_functions(scalar).vec2
@@ -138,17 +167,32 @@ class BatchState:
         self.alive = const(np.ones(P, np.int32), wp.int32)
         self.exited = zeros(wp.int32)
         self.exit_time = const(np.full(P, np.nan), wp.float64)
-        self.v_last = zeros(vec2)  # last stage velocity of the previous step
-        self.v_step = zeros(vec2)  # mean velocity of the previous step
+        v0 = np.zeros((P, 2)) if velocities is None else np.asarray(velocities, dtype=np.float64).reshape(P, 2)
+        self.v_last = wp.array(v0.astype(np_scalar), dtype=vec2, device=device)  # last stage velocity of the previous step
+        self.v_step = wp.array(v0.astype(np_scalar), dtype=vec2, device=device)  # mean velocity of the previous step
+        # the 2017 code's contact lists (Physics.pair_list = 'weeks2017'): slot indices, (P, MAX_PAIRS)
+        self.pairs = wp.zeros((P, MAX_PAIRS), dtype=wp.int32, device=device)
+        self.pair_count = zeros(wp.int32)
         self.reversals = zeros(wp.int32)  # consecutive reversals of v_step (chatter test)
         self.reversal_speed = zeros(scalar)  # |v_step| when they began
         # trials
         g = np.array([t.g for t in trials])
         self.trial_g = const(g.astype(np_scalar), scalar)
         self.trial_exit_half = const(np.array([t.w_over_d for t in trials], dtype=np_scalar), scalar)  # w/2 = w/d (d = 2)
-        self.trial_status = const(np.full(T, SETTLING, np.int32), wp.int32)
+        self.trial_status = const(np.full(T, FLOWING if opened else SETTLING, np.int32), wp.int32)
         self.trial_running = const(np.ones(T, np.int32), wp.int32)
-        self.trial_floor = const(np.ones(T, np.int32), wp.int32)
+        self.trial_floor = const(np.full(T, 0 if opened else 1, np.int32), wp.int32)
+        # Protocol.check_every: whether the coming step makes the tests, and the timer
+        dt = cfg.numerics.dt
+        checks = [first_check(cfg.protocol.check_every, x, dt) for x in g]
+        self.trial_check_timer = const([c[0] for c in checks], wp.float64)
+        self.trial_check = const([c[1] for c in checks], wp.int32)
+        # the 2017 code's list timers [<R> fallen], both started at 100: its first step
+        # rebuilds (which zeroes the rebuild timer) and refreshes
+        self.trial_rebuild_timer = zeros(wp.float64, T)
+        self.trial_refresh_timer = const(np.full(T, 100.0), wp.float64)
+        self.trial_refresh = const(np.ones(T, np.int32), wp.int32)
+        self.trial_removed = zeros(wp.int32, T)
         self.trial_time = zeros(wp.float64, T)
         self.trial_settle_time = zeros(wp.float64, T)
         self.trial_steps = zeros(wp.int64, T)
@@ -161,9 +205,10 @@ class BatchState:
 
     # Arrays that a rolled-back chunk must restore.
     EVOLVING = (
-        "x", "alive", "exited", "exit_time", "v_last", "v_step", "reversals", "reversal_speed",
+        "x", "alive", "exited", "exit_time", "v_last", "v_step", "reversals", "reversal_speed", "pairs", "pair_count",
         "trial_status", "trial_running", "trial_floor", "trial_time", "trial_settle_time",
         "trial_steps", "trial_evals", "trial_cg_iters", "trial_cg_fail", "trial_remaining",
+        "trial_check", "trial_check_timer", "trial_rebuild_timer", "trial_refresh_timer", "trial_refresh", "trial_removed",
     )  # fmt: skip
 
     def snapshot(self, into: dict | None = None) -> dict:
@@ -194,12 +239,16 @@ class Simulation:
         config: SimConfig,
         trials: Sequence[TrialSpec],
         device: str = "cpu",
-        initial: tuple[np.ndarray, np.ndarray] | None = None,
+        initial: tuple[np.ndarray, ...] | None = None,
         save_every: int | None = None,
+        opened: bool = False,
     ):
-        """initial: optional (positions (T, N, 2), radii (T, N)) float64 [<R>] instead
-        of the seeded fill (tests and replays of constructed configurations).
-        save_every: keep the positions every this many steps (for movies)."""
+        """initial: optional (positions (T, N, 2), radii (T, N)[, velocities (T, N, 2)])
+        float64 [<R>, <R>/time] instead of the seeded fill (a given start state;
+        tests and replays of constructed configurations).  Velocities seed the
+        lagged solver's first stage (zero without them).
+        save_every: keep the positions every this many steps (for movies).
+        opened: start with the exit open (the flowing phase, no floor, no settling)."""
         if not trials:
             raise ConfigError("a batch needs at least one trial")
         for t in trials:
@@ -225,9 +274,15 @@ class Simulation:
             pos, rad = list(np.asarray(initial[0], dtype=np.float64)), list(np.asarray(initial[1], dtype=np.float64))
             if len(pos) != len(self.trials) or any(len(r) != config.scene.n_particles for r in rad):
                 raise ConfigError("initial positions and radii must have shape (trials, particles, 2) and (trials, particles)")
+        velocities = None
+        if initial is not None and len(initial) > 2 and initial[2] is not None:
+            velocities = np.asarray(initial[2], dtype=np.float64).reshape(-1, 2)
+            if len(velocities) != len(self.trials) * config.scene.n_particles:
+                raise ConfigError("initial velocities must have shape (trials, particles, 2)")
         self.initial_radii = np.stack(rad)  # (T, N) float64 [<R>]
         with wp.ScopedDevice(self.device):
-            self.state = BatchState(self.scalar, self.device, np.concatenate(pos), np.concatenate(rad), self.trials, config)
+            self.state = BatchState(self.scalar, self.device, np.concatenate(pos), np.concatenate(rad), self.trials, config,
+                                    velocities=velocities, opened=opened)  # fmt: skip
             self._setup_model()
             self._setup_scratch()
         self.wall_time = 0.0
@@ -253,6 +308,8 @@ class Simulation:
         m.sin_a, m.cos_a = S(math.sin(angle)), S(math.cos(angle))
         m.half_width = S(s.half_width if s.half_width is not None else -1.0)
         m.outlet = 1 if s.outlet_walls else 0
+        m.pair_list = PAIRS_LISTED if p.pair_list == "weeks2017" else PAIRS_CONTINUOUS
+        self.listed_pairs = m.pair_list == PAIRS_LISTED
         m.wall_law = WALL_INVERSE if p.wall_law == "inverse" else WALL_LINEAR
         m.floor_y = S(pr.floor_y)
         m.removal_y = S(pr.removal_y)
@@ -278,6 +335,7 @@ class Simulation:
         self.nbr = wp.zeros((P, self.max_nbr), dtype=wp.int32)
         self.nbr_count = wp.zeros(P, dtype=wp.int32)
         self.overflow = wp.zeros(1, dtype=wp.int32)
+        self.pair_overflow = wp.zeros(1, dtype=wp.int32)
         self.stale = wp.zeros(1, dtype=wp.int32)
         self.chunk_vmax = wp.zeros(1, dtype=S)
         # end of step: per-particle clog metric, |v_y| (both / g) and in-hopper flag,
@@ -345,8 +403,32 @@ class Simulation:
     def _stage_buffers(self, s: int):
         st = self.state
         x_in = st.x if s == 0 else self.xbuf[(s - 1) % 2]
-        v_in = st.v_last if s == 0 else self.vbuf[(s - 1) % 2]
+        if s > 0:
+            v_in = self.vbuf[(s - 1) % 2]
+        elif self.config.numerics.solver == "lagged" and self.config.numerics.lagged_start == "step_mean":
+            v_in = st.v_step
+        else:
+            v_in = st.v_last
         return x_in, v_in, self.xbuf[s % 2], self.vbuf[s % 2]
+
+    def _pairs(self):
+        """The pair lists the force gathers walk: the 2017 code's contact lists
+        (Physics.pair_list = 'weeks2017'), else the neighbour lists."""
+        st = self.state
+        return (st.pairs, st.pair_count) if self.listed_pairs else (self.nbr, self.nbr_count)
+
+    def _refresh_pairs(self, every_trial: bool = False) -> None:
+        """Refresh the contact lists of the trials due, or of all (diagnostics at
+        the current positions; kernels/neighbors.py refresh_pairs)."""
+        st = self.state
+        due = wp.ones(st.T, dtype=wp.int32) if every_trial else st.trial_refresh
+        wp.launch(
+            self.k_nbr.refresh_pairs,
+            dim=st.P,
+            inputs=[st.x, st.radius, st.alive, st.N, st.trial_running, due,
+                    self.scalar(self.config.physics.coupling_range), self.nbr, self.nbr_count],
+            outputs=[st.pairs, st.pair_count, self.pair_overflow],
+        )  # fmt: skip
 
     def _stage_coefficients(self, s: int):
         tab, S = self.tableau, self.scalar
@@ -363,7 +445,7 @@ class Simulation:
         wp.launch(
             self.k_solve.lagged_stage,
             dim=st.P,
-            inputs=[self.model, x_in, v_in, st.x, st.radius, st.alive, st.N, self.nbr, self.nbr_count,
+            inputs=[self.model, x_in, v_in, st.x, st.radius, st.alive, st.N, *self._pairs(),
                     st.trial_running, st.trial_g, st.trial_exit_half, st.trial_floor,
                     self.scalar(self.config.numerics.dt), *self._stage_coefficients(s), self._reverse(s)],
             outputs=[v_out, self.ksum, x_out],
@@ -426,7 +508,7 @@ class Simulation:
 
     def _topology(self):
         st = self.state
-        return [st.radius, st.alive, st.trial_slot, self.nbr, self.nbr_count]
+        return [st.radius, st.alive, st.trial_slot, *self._pairs()]
 
     def _exact_stage(self, s: int) -> None:
         st, k, S = self.state, self.k_solve, self.scalar
@@ -497,8 +579,9 @@ class Simulation:
         end = self.k_int.StepEnd()
         end.dt, end.skin_half, end.removal_y = S(num.dt), S(0.5 * num.skin), S(pr.removal_y)
         end.clog_component = CLOG_VY if pr.clog_component == "vy" else CLOG_SPEED
+        end.check_mode = int(pr.check_every is not None)
         for name in ("radius", "trial_status", "trial_time", "x", "v_last", "v_step", "reversals", "reversal_speed",
-                     "alive", "exited", "exit_time"):  # fmt: skip
+                     "alive", "exited", "exit_time", "trial_check", "trial_removed"):  # fmt: skip
             setattr(end, name, getattr(st, name))
         for name in ("x_ref", "part_vmax", "part_vymax", "part_in_hopper", "trial_unstable", "chunk_vmax", "stale"):
             setattr(end, name, getattr(self, name))
@@ -510,6 +593,8 @@ class Simulation:
         num, pr = self.config.numerics, self.config.protocol
         last = self.tableau.stages - 1
         end = self._step_end()
+        if self.listed_pairs:
+            self._refresh_pairs()
         if self.tableau.name != "implicit" and num.solver == "lagged" and last > 0:
             # the last stage and the end of step fused into one kernel (one pass over the
             # particles less; BENCHMARKS.md): stages 0 .. last-1 as usual, then that.
@@ -521,7 +606,7 @@ class Simulation:
             wp.launch(
                 self.k_int.lagged_last_stage,
                 dim=st.P,
-                inputs=[self.model, x_in, v_in, st.N, self.nbr, self.nbr_count, st.trial_running, st.trial_g,
+                inputs=[self.model, x_in, v_in, st.N, *self._pairs(), st.trial_running, st.trial_g,
                         st.trial_exit_half, st.trial_floor, self.ksum, S(self.tableau.b[last]), self._reverse(last), end],
                 block_dim=launch_block_dim(LAST_STAGE_LAUNCH_BOUNDS),
             )  # fmt: skip
@@ -553,8 +638,12 @@ class Simulation:
         u = self.k_int.TrialUpdate()
         u.dt, u.n_stages = float(num.dt), self.tableau.stages
         u.settle_speed, u.clog_speed = S(pr.settle_speed), S(pr.clog_speed)
+        u.check_every = float(pr.check_every) if pr.check_every is not None else -1.0
+        u.pair_list = self.model.pair_list
         for name in ("trial_max_time", "trial_max_settle", "trial_status", "trial_running", "trial_floor", "trial_time",
-                     "trial_settle_time", "trial_steps", "trial_evals", "trial_remaining"):  # fmt: skip
+                     "trial_settle_time", "trial_steps", "trial_evals", "trial_remaining", "trial_g", "trial_check",
+                     "trial_check_timer", "trial_rebuild_timer", "trial_refresh_timer", "trial_refresh",
+                     "trial_removed"):  # fmt: skip
             setattr(u, name, getattr(st, name))
         for name in ("trial_vmax", "trial_vymax", "trial_in_hopper", "trial_unstable"):
             setattr(u, name, getattr(self, name))
@@ -573,11 +662,13 @@ class Simulation:
         st = self.state
         with wp.ScopedDevice(self.device):
             self.rebuild_lists()
+            if self.listed_pairs:
+                self._refresh_pairs(every_trial=True)
             zero = wp.zeros_like(st.v_last)
             wp.launch(
                 self.k_solve.cg_begin,
                 dim=st.P,
-                inputs=[self.model, st.x, zero, st.radius, st.alive, st.trial_slot, self.nbr, self.nbr_count,
+                inputs=[self.model, st.x, zero, st.radius, st.alive, st.trial_slot, *self._pairs(),
                         st.trial_running, st.trial_g, st.trial_exit_half, st.trial_floor],
                 outputs=[self.vbuf[0], self.diag, self.res, self.direction, *self.per_particle],
             )  # fmt: skip
@@ -588,6 +679,8 @@ class Simulation:
         current positions (lagged: one sweep from the state's last velocities)."""
         with wp.ScopedDevice(self.device):
             self.rebuild_lists()
+            if self.listed_pairs:
+                self._refresh_pairs(every_trial=True)
             (self._exact_stage if self.config.numerics.solver == "exact" else self._lagged_stage)(0)
             return self.vbuf[0].numpy().astype(np.float64)
 
@@ -634,6 +727,8 @@ class Simulation:
                 if self.save_every is not None:
                     n = min(n, self.save_every - done_steps % self.save_every)
                 self.launch_steps(n)
+                if self.listed_pairs and int(self.pair_overflow.numpy()[0]) > 0:
+                    raise RuntimeError(f"a contact list outgrew its {MAX_PAIRS} places (hopper/engine.py MAX_PAIRS)")
                 stale = bool(self.stale.numpy()[0])
                 if stale and snap is not None:
                     self.state.restore(snap)
@@ -687,8 +782,16 @@ class Simulation:
             values = getattr(st, name).numpy()
             if not name.startswith("trial_"):
                 values = values.reshape(st.T, st.N, *values.shape[1:])
+            if name == "pairs":  # slot indices -> indices within the trial
+                values = values - (np.arange(st.T, dtype=np.int32) * st.N)[:, None, None]
             out[name] = values[rows]
         return out
+
+    ADDED_STATE = frozenset({"pairs", "pair_count", "trial_check", "trial_check_timer", "trial_rebuild_timer",
+                             "trial_refresh_timer", "trial_refresh", "trial_removed"})  # fmt: skip
+    """Evolving arrays that checkpoints written before them lack: used only by the
+    2017-code options (Physics.pair_list, Protocol.check_every), which those
+    checkpoints' configurations cannot have, so their fresh values are right."""
 
     def resume_trials(self, saved: dict[str, np.ndarray], rows: Sequence[int], slots: Sequence[int]) -> None:
         """Put rows `rows` of a :meth:`checkpoint` into trial slots `slots` of this
@@ -710,7 +813,12 @@ class Simulation:
             target = getattr(st, name)
             values = target.numpy()
             view = values if name.startswith("trial_") else values.reshape(st.T, st.N, *values.shape[1:])
-            view[slots] = saved[name][rows]
+            if name not in saved and name in self.ADDED_STATE:
+                continue  # a checkpoint from before this array existed: it keeps its fresh value
+            rows_values = saved[name][rows]
+            if name == "pairs":  # indices within the trial -> this batch's slot indices
+                rows_values = rows_values + (slots.astype(np.int32) * st.N)[:, None, None]
+            view[slots] = rows_values
             target.assign(values)
 
     # -- results --------------------------------------------------------------------

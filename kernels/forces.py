@@ -21,6 +21,13 @@ WALL_LINEAR = 0
 WALL_INVERSE = 1
 """Wall law F0 (1/d - 1/R_i), d >= 0.01 (the 2017 reference code)."""
 
+PAIRS_CONTINUOUS = 0
+"""Model.pair_list: a listed pair interacts when it is closer than
+coupling_range (R_i + R_j) at the force evaluation (the paper)."""
+PAIRS_LISTED = 1
+"""Model.pair_list: every pair of the contact list interacts (the 2017 code's list,
+refreshed on its schedule: hopper/config.py Physics.pair_list)."""
+
 
 @functools.cache
 def force_functions(scalar):
@@ -40,6 +47,7 @@ def force_functions(scalar):
         cos_a: scalar
         half_width: scalar  # side walls x = +-X; <= 0: none
         outlet: int  # 1: vertical exit-channel walls x = +-w/2 below y = 0
+        pair_list: int  # 0: pairs judged at every evaluation; 1: listed pairs (PAIRS_LISTED)
         wall_law: int  # WALL_LINEAR or WALL_INVERSE
         floor_y: scalar  # temporary floor while settling [<R>]
         removal_y: scalar  # particles below leave the computation [<R>]
@@ -86,15 +94,15 @@ def force_functions(scalar):
         return force, normal * (k * wp.dot(u, normal))
 
     @wp.func
-    def slanted_wall_terms(x: vec2, radius: scalar, corner: vec2, along: vec2, normal: vec2, u: vec2, m: Model):
+    def slanted_wall_terms(x: vec2, radius: scalar, corner: vec2, along: vec2, normal: vec2, corner_on: int, u: vec2, m: Model):
         """A slanted wall: the half-line from the exit corner `corner` in direction
         `along`, inward normal `normal`.  Where the foot of the perpendicular falls
-        beyond the corner, the corner acts as a point wall (radius 0)."""
+        beyond the corner, the corner acts as a point wall (radius 0) if corner_on."""
         q = x - corner
         if wp.dot(q, along) > scalar(0.0):
             return plane_terms(wp.dot(q, normal), normal, radius, u, m)
         dist = wp.length(q)
-        if dist > scalar(0.0) and dist < radius:
+        if corner_on != 0 and dist > scalar(0.0) and dist < radius:
             return plane_terms(dist, q / dist, radius, u, m)
         zero = vec2(scalar(0.0), scalar(0.0))
         return zero, zero
@@ -103,12 +111,20 @@ def force_functions(scalar):
     def wall_terms(x: vec2, radius: scalar, exit_half: scalar, floor_on: int, u: vec2, m: Model):
         """All walls on a particle centred at x: both slanted walls and their exit
         corners, the side walls, the exit channel and the temporary floor.
-        Returns (force, K_wall u) with K_wall the walls' stiffness (normal part)."""
+        Returns (force, K_wall u) with K_wall the walls' stiffness (normal part).
+
+        With an exit channel, a corner is the meeting point of a slanted wall and
+        a channel wall, and acts only on particles above the exit (y >= 0): below
+        it the channel wall is the nearest part of the wall (the 2017 code: a
+        corner acts only on a particle that touches neither wall of its side)."""
         zero = scalar(0.0)
         ex = vec2(scalar(1.0), zero)
         ey = vec2(zero, scalar(1.0))
-        f, ku = slanted_wall_terms(x, radius, vec2(-exit_half, zero), vec2(-m.cos_a, m.sin_a), vec2(m.sin_a, m.cos_a), u, m)
-        f2, ku2 = slanted_wall_terms(x, radius, vec2(exit_half, zero), vec2(m.cos_a, m.sin_a), vec2(-m.sin_a, m.cos_a), u, m)
+        corner_on = 1
+        if m.outlet != 0 and x[1] < zero:
+            corner_on = 0
+        f, ku = slanted_wall_terms(x, radius, vec2(-exit_half, zero), vec2(-m.cos_a, m.sin_a), vec2(m.sin_a, m.cos_a), corner_on, u, m)
+        f2, ku2 = slanted_wall_terms(x, radius, vec2(exit_half, zero), vec2(m.cos_a, m.sin_a), vec2(-m.sin_a, m.cos_a), corner_on, u, m)
         f += f2
         ku += ku2
         if m.half_width > zero:
@@ -164,7 +180,11 @@ def force_functions(scalar):
 
     @wp.func
     def coupled(xi: vec2, xj: vec2, ri: scalar, rj: scalar, m: Model) -> int:
-        """1 when i and j feel the viscous force b (v_j - v_i): |r_ij| < range (R_i + R_j)."""
+        """1 when listed pair i, j feels the viscous force b (v_j - v_i):
+        |r_ij| < range (R_i + R_j), or always with the 2017 code's contact list
+        (PAIRS_LISTED: its pairs were chosen by that test when it was refreshed)."""
+        if m.pair_list == PAIRS_LISTED:
+            return 1
         s = m.coupling_range * (ri + rj)
         d = xi - xj
         if wp.dot(d, d) < s * s:

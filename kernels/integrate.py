@@ -15,7 +15,7 @@ import warp as wp
 # Forward-only kernels: no adjoints compiled (half the build time).
 wp.set_module_options({"enable_backward": False})
 
-from hopper.kernels.forces import force_functions
+from hopper.kernels.forces import PAIRS_LISTED, force_functions
 from hopper.kernels.solve import REDUCE_TILE, solve_kernels
 
 LAST_STAGE_LAUNCH_BOUNDS = (128, 7)
@@ -62,7 +62,15 @@ its first step, as before)."""
 CLOG_SPEED = 0
 """Clog test on |v| (paper)."""
 CLOG_VY = 1
-"""Clog test on |v_y| (2017 code)."""
+"""Clog and settle tests on |v_y| of the step's mean velocity (2017 code)."""
+
+REFRESH_EVERY = 0.02
+"""The 2017 code refreshes its contact list once the distance fallen g t since the
+last refresh exceeds this [<R>] (Physics.pair_list = 'weeks2017')."""
+REBUILD_FLOWING = 0.2
+"""... or since its last candidate-list rebuild exceeds this while flowing [<R>]."""
+REBUILD_SETTLING = 0.002
+"""... or this while settling [<R>]."""
 
 
 @dataclass(frozen=True)
@@ -139,6 +147,9 @@ def integrate_kernels(scalar):
         trial_unstable: wp.array(dtype=wp.int32)  # out, (T,)
         chunk_vmax: wp.array(dtype=scalar)  # out: (1,) max speed over the chunk
         stale: wp.array(dtype=wp.int32)  # out: (1,) some list went stale
+        check_mode: int  # 1: removal only at steps whose trial_check is set (Protocol.check_every)
+        trial_check: wp.array(dtype=wp.int32)  # (T,) 1: this step makes the tests and removals
+        trial_removed: wp.array(dtype=wp.int32)  # out: (T,) 1 once a particle of the trial is removed
 
     @wp.func
     def commit_particle(i: int, t: int, p: vec2, ve: vec2, vs: vec2, g: scalar, e: StepEnd):
@@ -192,15 +203,19 @@ def integrate_kernels(scalar):
             else:
                 in_hopper = scalar(1.0)
                 if p[1] > scalar(0.0):
-                    vy = rest_vy / g
-                    metric = vy
-                    if e.clog_component != CLOG_VY:
+                    if e.clog_component == CLOG_VY:
+                        # the 2017 code's test: the stored (mean) velocity's |v_y|
+                        vy = wp.abs(ve[1]) / g
+                        metric = vy
+                    else:
+                        vy = rest_vy / g
                         metric = rest_speed / g
         e.part_in_hopper[i] = in_hopper
         e.part_vmax[i] = metric
         e.part_vymax[i] = vy
-        if p[1] < e.removal_y:
+        if p[1] < e.removal_y and (e.check_mode == 0 or e.trial_check[t] != 0):
             e.alive[i] = 0
+            e.trial_removed[t] = 1
             # parked out of everyone's reach: the force loops then need no alive
             # test of their neighbours (one dependent load less per pair; lists
             # built before it left still hold it until the next rebuild)
@@ -304,12 +319,61 @@ def integrate_kernels(scalar):
         trial_steps: wp.array(dtype=wp.int64)  # in/out
         trial_evals: wp.array(dtype=wp.int64)  # in/out
         trial_remaining: wp.array(dtype=wp.int32)  # out: particles in the hopper
+        trial_g: wp.array(dtype=scalar)  # (T,) gravity [F0]
+        check_every: wp.float64  # Protocol.check_every [<R> fallen], or <= 0: tests after every step
+        trial_check: wp.array(dtype=wp.int32)  # in/out: (T,) 1: this step makes the tests
+        trial_check_timer: wp.array(dtype=wp.float64)  # in/out: (T,) distance fallen towards the next test
+        pair_list: int  # PAIRS_LISTED: keep the 2017 code's refresh schedule of its contact list
+        trial_rebuild_timer: wp.array(dtype=wp.float64)  # in/out: (T,) fallen since the candidate rebuild
+        trial_refresh_timer: wp.array(dtype=wp.float64)  # in/out: (T,) fallen since the contact refresh
+        trial_refresh: wp.array(dtype=wp.int32)  # out: (T,) 1: refresh the contact list before the next step
+        trial_removed: wp.array(dtype=wp.int32)  # in/out: (T,) set by a removal, cleared here
+
+    @wp.func
+    def next_check(timer: wp.array(dtype=wp.float64), t: int, fallen: wp.float64, every: wp.float64) -> int:
+        """1 if the coming step makes the tests: the distance fallen since the last
+        test, grown by the coming step's g dt, passes `every` (the 2017 code's frame
+        timer, in its arithmetic: hopper/engine.py first_check)."""
+        left = timer[t] + fallen
+        due = 0
+        if left > every:
+            left = left - every
+            due = 1
+        timer[t] = left
+        return due
+
+    @wp.func
+    def next_refresh(t: int, fallen: wp.float64, status: int, u: TrialUpdate) -> int:
+        """1 if the 2017 code refreshes its contact list before the coming step: its
+        two timers (distance fallen since the candidate rebuild and since the
+        contact refresh) grown by this step's g dt, the rebuild's set to 10 after a
+        removal, then tested in its order (rebuild first) and reset."""
+        rebuild = u.trial_rebuild_timer[t] + fallen
+        refresh = u.trial_refresh_timer[t] + fallen
+        if u.trial_removed[t] != 0:
+            rebuild = wp.float64(10.0)
+            u.trial_removed[t] = 0
+        limit = wp.float64(REBUILD_SETTLING)
+        if status == FLOWING:
+            limit = wp.float64(REBUILD_FLOWING)
+        due = 0
+        if rebuild > limit:
+            rebuild = wp.float64(0.0)
+            due = 1
+        elif refresh > wp.float64(REFRESH_EVERY):
+            refresh = wp.float64(0.0)
+            due = 1
+        u.trial_rebuild_timer[t] = rebuild
+        u.trial_refresh_timer[t] = refresh
+        return due
 
     @wp.func
     def update_trial(t: int, u: TrialUpdate):
         """Trial t after a step: count it, then settle -> flow (floor removed) once
         max |v_y| < settle_speed, flow -> drained / clogged (max metric < clog_speed)
-        / timeout, or unstable (DESIGN.md §3)."""
+        / timeout, or unstable (DESIGN.md §3).  The settle, drain and clog tests run
+        only at steps whose trial_check is set when check_every > 0.  Then the
+        schedules of the step to come (check_every, the 2017 contact list)."""
         status = u.trial_status[t]
         if status > FLOWING:
             return
@@ -317,12 +381,15 @@ def integrate_kernels(scalar):
         u.trial_evals[t] = u.trial_evals[t] + wp.int64(u.n_stages)
         in_hopper = wp.int32(u.trial_in_hopper[t])
         u.trial_remaining[t] = in_hopper
+        check = 1
+        if u.check_every > wp.float64(0.0):
+            check = u.trial_check[t]
         if u.trial_unstable[t] != 0:
             status = UNSTABLE
         elif status == SETTLING:
             st = u.trial_settle_time[t] + u.dt
             u.trial_settle_time[t] = st
-            if u.trial_vymax[t] < u.settle_speed:
+            if check != 0 and u.trial_vymax[t] < u.settle_speed:
                 status = FLOWING
                 u.trial_floor[t] = 0
             elif st >= u.trial_max_settle[t]:
@@ -330,15 +397,21 @@ def integrate_kernels(scalar):
         else:
             tt = u.trial_time[t] + u.dt
             u.trial_time[t] = tt
-            if in_hopper == 0:
+            if check != 0 and in_hopper == 0:
                 status = DRAINED
-            elif u.trial_vmax[t] < u.clog_speed:
+            elif check != 0 and u.trial_vmax[t] < u.clog_speed:
                 status = CLOGGED
             elif tt >= u.trial_max_time[t]:
                 status = TIMEOUT
         u.trial_status[t] = status
         if status > FLOWING:
             u.trial_running[t] = 0
+            return
+        fallen = wp.float64(u.trial_g[t]) * u.dt
+        if u.check_every > wp.float64(0.0):
+            u.trial_check[t] = next_check(u.trial_check_timer, t, fallen, u.check_every)
+        if u.pair_list == PAIRS_LISTED:
+            u.trial_refresh[t] = next_refresh(t, fallen, status, u)
 
     @wp.kernel
     def reduce_trials(

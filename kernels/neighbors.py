@@ -90,4 +90,45 @@ def neighbor_kernels(scalar):
             nbr[i, b + 1] = key
         nbr_count[i] = n
 
-    return SimpleNamespace(lift_points=lift_points, build_lists=build_lists)
+    @wp.kernel
+    def refresh_pairs(
+        x: wp.array(dtype=vec2),  # positions at the start of the step [<R>], (P,)
+        radius: wp.array(dtype=scalar),  # [<R>], (P,)
+        alive: wp.array(dtype=wp.int32),  # (P,)
+        n_per_trial: int,  # N: particle i belongs to trial i // N
+        trial_running: wp.array(dtype=wp.int32),  # (T,)
+        trial_refresh: wp.array(dtype=wp.int32),  # (T,) 1: refresh this trial's contact list now
+        pair_range: scalar,  # pairs closer than pair_range (R_i + R_j) are listed
+        nbr: wp.array2d(dtype=wp.int32),  # the neighbour lists (a valid superset), (P, max_nbr)
+        nbr_count: wp.array(dtype=wp.int32),  # (P,)
+        pairs: wp.array2d(dtype=wp.int32),  # in/out: the contact lists, (P, max_pairs)
+        pair_count: wp.array(dtype=wp.int32),  # in/out: (P,)
+        overflow: wp.array(dtype=wp.int32),  # out: (1,) longest contact list that did not fit
+    ):
+        """The 2017 code's contact list (Physics.pair_list = 'weeks2017'): for the
+        trials due, the pairs closer than pair_range (R_i + R_j) now, taken from the
+        neighbour lists (sorted by index, so the contact lists are too).  Between
+        refreshes the lists stand while the particles move."""
+        i = wp.tid()
+        t = i // n_per_trial
+        if trial_refresh[t] == 0 or trial_running[t] == 0:
+            return
+        if alive[i] == 0:
+            pair_count[i] = 0
+            return
+        xi = x[i]
+        ri = radius[i]
+        count = int(0)
+        for k in range(nbr_count[i]):
+            j = nbr[i, k]
+            d = x[j] - xi
+            s = pair_range * (ri + radius[j])
+            if wp.dot(d, d) < s * s:
+                if count < pairs.shape[1]:
+                    pairs[i, count] = j
+                count += 1
+        if count > pairs.shape[1]:
+            wp.atomic_max(overflow, 0, count)
+        pair_count[i] = wp.min(count, pairs.shape[1])
+
+    return SimpleNamespace(lift_points=lift_points, build_lists=build_lists, refresh_pairs=refresh_pairs)

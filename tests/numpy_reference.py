@@ -41,18 +41,23 @@ def wall_forces(x, r, exit_half, angle_deg, half_width=None, floor_y=None, outle
             along = np.array([sign * math.cos(a), math.sin(a)])
             normal = np.array([-sign * math.sin(a), math.cos(a)])
             q = p - corner
-            if q @ along > 0:
+            # the 2017 code's rule: a corner acts on a particle that touches neither
+            # the slanted wall nor (below the exit) the channel wall of its side
+            touches = False
+            if q @ along > 0 and q @ normal < R:
                 f += normal * wall_push(q @ normal, R, law=law)
-            else:
-                dist = np.linalg.norm(q)
-                if 0 < dist < R:
-                    f += q / dist * wall_push(dist, R, law=law)
+                touches = True
+            if outlet and p[1] < 0:
+                gap = exit_half - sign * p[0]  # distance to the channel wall of this side
+                if gap < R:
+                    f[0] -= sign * wall_push(gap, R, law=law)
+                    touches = True
+            dist = np.linalg.norm(q)
+            if not touches and q @ along <= 0 and 0 < dist < R:
+                f += q / dist * wall_push(dist, R, law=law)
         if half_width is not None:
             f[0] += wall_push(p[0] + half_width, R, law=law)
             f[0] -= wall_push(half_width - p[0], R, law=law)
-        if outlet and p[1] < 0:
-            f[0] += wall_push(p[0] + exit_half, R, law=law)
-            f[0] -= wall_push(exit_half - p[0], R, law=law)
         if floor_y is not None:
             f[1] += wall_push(p[1] - floor_y, R, law=law)
         out[i] = f

@@ -63,13 +63,20 @@ def test_exact_solve_matches_dense_solve():
     assert residual < 1e-12
 
 
-def test_lagged_sweep_matches_jacobi_formula():
+@pytest.mark.parametrize("preset_name", ["paper", "weeks2017"])
+def test_lagged_sweep_matches_jacobi_formula(preset_name):
+    """One lagged sweep is v_i = (F_i + b sum_j v_j) / (c R_i^2 + b n_i) with the
+    neighbours' velocities of the previous step: its last stage (paper preset), or
+    its mean velocity, the velocity the 2017 code stores (weeks2017)."""
     rng = np.random.default_rng(6)
-    cfg = config(150, solver="lagged", preset_name="weeks2017")
+    cfg = config(150, solver="lagged", preset_name=preset_name)
     x, r = random_pile(rng, 150)
     sim = constructed(cfg, x, r, w_over_d=1.1, g=0.03)
     v_prev = rng.standard_normal((150, 2)) * 0.01
-    sim.state.v_last.assign(v_prev)
+    decoy = rng.standard_normal((150, 2)) * 0.01
+    used, other = (sim.state.v_step, sim.state.v_last) if preset_name == "weeks2017" else (sim.state.v_last, sim.state.v_step)
+    used.assign(v_prev)
+    other.assign(decoy)
     v = sim.stage_velocity()
     F, A = _reference(cfg, x, r, 1.1, 0.03)
     off = np.diag(np.diag(A)) - A  # b * coupling matrix
@@ -114,6 +121,10 @@ def test_per_trial_reduction_of_the_end_of_step_matches_numpy(n):
     u.trial_time, u.trial_settle_time = arr([5.0] * T, wp.float64), arr([2.0] * T, wp.float64)
     u.trial_steps, u.trial_evals = arr([7] * T, wp.int64), arr([28] * T, wp.int64)
     u.trial_remaining = arr([-1] * T, wp.int32)
+    u.trial_g = arr([0.01] * T, wp.float64)
+    u.check_every, u.pair_list = -1.0, 0  # tests after every step, pairs judged continuously
+    u.trial_check, u.trial_refresh, u.trial_removed = (arr([1] * T, wp.int32) for _ in range(3))
+    u.trial_check_timer, u.trial_rebuild_timer, u.trial_refresh_timer = (arr([0.0] * T, wp.float64) for _ in range(3))
     wp.launch_tiled(
         ki.reduce_trials,
         dim=[T],
