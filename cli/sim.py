@@ -93,6 +93,12 @@ def sim(
     wall_angle: Optional[float] = typer.Option(None, "--wall-angle", help="Slanted walls' angle from the horizontal [degrees] [34]."),
     workers: int = typer.Option(0, "--workers", help="CPU worker processes [0: one per core]."),
     batch: Optional[int] = typer.Option(None, "--batch", help="Trials per launch [CPU: 1, CUDA: all]."),
+    initial: Optional[Path] = typer.Option(
+        None, "--initial",
+        help="Start from this state (NPZ or HDF5: position (N, 2), radius (N,), optional velocity (N, 2)) "
+        "instead of the seeded fill; sets --particles; one trial.",
+    ),
+    opened: bool = typer.Option(False, "--opened", help="Start with the exit open (no floor, no settling)."),
     save_every: Optional[int] = typer.Option(
         None, "--save-every",
         help="Store every particle's position every N steps, for `hopper show --movie` (default: none). "
@@ -116,7 +122,22 @@ def sim(
         raise fail(f"--out must end in .h5 or .hdf5, got {out}")
     if not out.parent.exists():
         raise fail(f"the folder of --out does not exist: {out.parent}")
+    state = None
+    if initial is not None:
+        from hopper.initial import read_state_file
+
+        state = read_state_file(initial)
+        if particles is not None and particles != state.n_particles:
+            raise fail(f"--particles {particles} disagrees with the {state.n_particles} particles of --initial {initial}")
+        if trials != 1:
+            raise fail("--initial gives every trial the same start, so the trials would be identical: use --trials 1")
+        particles = state.n_particles
     cfg = build_config(preset_name, particles, w_over_d, g, dt, solver, integrator, precision, tol, max_time, half_width, wall_angle)
+    if state is not None or opened:
+        from hopper.config import validate
+
+        cfg = validate(replace(cfg, protocol=replace(cfg.protocol, initial_state=state.encode() if state else None,
+                                                     start_opened=opened)))  # fmt: skip
     from hopper.engine import explicit_dt_limit
 
     limit = explicit_dt_limit(cfg)

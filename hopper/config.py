@@ -128,6 +128,12 @@ class Protocol:
     `overflowmax` = 0.4 by default (its first frame after its first step)."""
     removal_y: float = -10.0
     """Particles below this height leave the computation (five diameters down)."""
+    initial_state: str | None = None
+    """A given start state for every trial instead of the seeded fill (positions,
+    radii and velocities, encoded exactly: hopper/initial.py), or None."""
+    start_opened: bool = False
+    """Start with the exit open (no floor, no settling): a given state that has
+    settled already, or the flowing phase of a comparison."""
     max_time: float | None = None
     """Budget of simulated time after opening; None: 1e4 / g.  Past it: timeout."""
     max_settle_time: float | None = None
@@ -236,6 +242,7 @@ _TYPE_CHECKS = {
     "float": ("a number", lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)),
     "float | None": ("a number or None", lambda v: v is None or (isinstance(v, (int, float)) and not isinstance(v, bool))),
     "str": ("a string", lambda v: isinstance(v, str)),
+    "str | None": ("a string or None", lambda v: v is None or isinstance(v, str)),
     "bool": ("true or false", lambda v: isinstance(v, bool)),
 }
 
@@ -318,6 +325,12 @@ def validate(cfg: SimConfig) -> SimConfig:
             )
     if pr.check_every is not None:
         _finite_positive("check_every", pr.check_every)
+    if pr.initial_state is not None:
+        from hopper.initial import InitialState
+
+        state = InitialState.decode(pr.initial_state)
+        if state.n_particles != s.n_particles:
+            raise ConfigError(f"the initial state holds {state.n_particles} particles, the scene {s.n_particles}")
     if pr.max_time is not None:
         _finite_positive("max-time", pr.max_time)
     if pr.max_settle_time is not None:

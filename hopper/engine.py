@@ -264,6 +264,14 @@ class Simulation:
         self.k_solve = solve_kernels(self.scalar)
         self.k_int = integrate_kernels(self.scalar)
 
+        if initial is None and config.protocol.initial_state is not None:
+            from hopper.initial import InitialState
+
+            given = InitialState.decode(config.protocol.initial_state)
+            T = len(self.trials)
+            initial = (np.repeat(given.position[None], T, 0), np.repeat(given.radius[None], T, 0),
+                       np.repeat(given.velocity[None], T, 0))  # fmt: skip
+        opened = opened or config.protocol.start_opened
         if initial is None:
             pos, rad = [], []
             for t in self.trials:

@@ -122,3 +122,45 @@ def test_log_progress_prints_at_most_every_interval_and_at_completion():
     lines = out.getvalue().splitlines()
     # 61 s: 4 done in 61 s, 6 left at that rate -> 92 s; 100 s is within 60 s of it; 130 s completes
     assert lines == ["sweep c.h5: 4/10 trials, 0:01:01 elapsed, ~0:01:32 left", "sweep c.h5: 10/10 trials, 0:02:10 elapsed"]
+
+
+def test_sim_starts_from_a_given_state_and_the_archive_replays_it(tmp_path):
+    """--initial: the state travels in the archived configuration, so `hopper
+    verify` replays the trial bit for bit; --opened starts it flowing."""
+    import numpy as np
+
+    from hopper.initial import InitialState
+
+    data = np.load("archive/reference/trajectory_N30_flowing.npz")
+    state = tmp_path / "state.npz"
+    np.savez(state, position=data["position0"], radius=data["radius"], velocity=data["velocity0"])
+    out = tmp_path / "given.h5"
+    args = ["sim", "--preset", "weeks2017", "--initial", str(state), "--opened", "--half-width", "6", "--w-over-d", "1.5",
+            "--g", "0.05", "--max-time", "50", "--workers", "1", "--out", str(out)]  # fmt: skip
+    r = runner.invoke(app, args)
+    assert r.exit_code == 0, r.output
+    camp = open_archive(out)
+    given = InitialState.decode(camp.config.protocol.initial_state)
+    np.testing.assert_array_equal(given.position, data["position0"])
+    assert camp.config.protocol.start_opened and camp.config.scene.n_particles == 30
+    assert camp.trials["t_settle"][0] == 0.0  # no settling phase
+    r = runner.invoke(app, ["verify", str(out)])
+    assert r.exit_code == 0 and "identical trial 0" in r.output, r.output
+
+
+@pytest.mark.parametrize(
+    "arrays, message",
+    [
+        ({"position": [[0.0, 1.0, 2.0]], "radius": [1.0]}, "position must be (N, 2)"),
+        ({"position": [[0.0, 1.0]], "radius": [-1.0]}, "every radius must be positive"),
+        ({"radius": [1.0]}, "no 'position' array"),
+    ],
+)
+def test_sim_refuses_a_bad_initial_state_in_one_line(tmp_path, arrays, message):
+    import numpy as np
+
+    state = tmp_path / "bad.npz"
+    np.savez(state, **{k: np.asarray(v) for k, v in arrays.items()})
+    r = runner.invoke(app, ["sim", "--initial", str(state), "--out", str(tmp_path / "x.h5")])
+    assert r.exit_code == 2 and message in r.output and "Traceback" not in r.output, r.output
+    assert not (tmp_path / "x.h5").exists()
