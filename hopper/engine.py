@@ -110,6 +110,14 @@ def resolve_device(name: str) -> wp.context.Device:
     return device
 
 
+COMPACT_FRACTION = 0.25
+"""When no more than this fraction of a batch's trials still run (and at least
+COMPACT_MIN_TRIALS slots would be freed), the batch is compacted to its running
+trials (Simulation.compact): a launch then spans only them.  Results never depend
+on it (a trial's future depends on its own state only), only speed: the ended
+trials' slots stop costing threads.  0 turns it off."""
+COMPACT_MIN_TRIALS = 8
+
 MAX_PAIRS = 32
 """Capacity of a particle's 2017-code contact list (pairs within 1.1 (R_i + R_j):
 at most ~10 in a pile of these radii)."""
@@ -300,7 +308,10 @@ class Simulation:
         self.save_every = save_every
         self._frames: list[list[np.ndarray]] = [[] for _ in self.trials]
         self._frame_steps: list[list[int]] = [[] for _ in self.trials]
-        self._reported = np.zeros(len(self.trials), dtype=bool)  # handed to on_finished
+        self._reported = np.zeros(len(self.trials), dtype=bool)  # handed to on_finished, by trial
+        self._origin = np.arange(len(self.trials))  # the trial in each slot of the state (compact())
+        self._kept: dict[int, TrialResult] = {}  # results of trials compacted away, by trial
+        self.compact_fraction = COMPACT_FRACTION
         self._chunk = 1  # steps per chunk (between list rebuilds and host checks); grows to MAX_CHUNK_STEPS
         self._snapshot: dict | None = None  # roll-back buffers, allocated once
         self.alternate_sweeps = ALTERNATE_SWEEPS  # set before the first step (the step graph captures it)
@@ -371,7 +382,9 @@ class Simulation:
         self.any_active = wp.zeros(1, dtype=wp.int32)
         self.stage_iters = wp.zeros(T, dtype=wp.int32)
         # hash grid sized to the scene so that one trial rarely wraps onto itself
-        extent = np.ptp(st.x.numpy(), axis=0) + 2 * self.cell + 20.0
+        # (the particles still computed: removed ones are parked far below)
+        x = st.x.numpy()[st.alive.numpy() != 0]
+        extent = (np.ptp(x, axis=0) if len(x) else np.zeros(2)) + 2 * self.cell + 20.0
         dims = [min(256, 1 << max(2, int(math.ceil(math.log2(e / self.cell + 1))))) for e in extent]
         self.grid = wp.HashGrid(dims[0], dims[1], 3 * T + 1, device=dev)  # + 1: removed particles' plane
 
@@ -710,16 +723,16 @@ class Simulation:
         collect: False returns [] instead of every trial's result (benchmarks: a
         campaign collects a trial's result once, at its end).
         """
-        st = self.state
         dt = self.config.numerics.dt
         chunk = self._chunk  # carried over from an earlier run() of this batch
         done_steps = 0
         t0 = time.perf_counter()
         with wp.ScopedDevice(self.device):
             while True:
+                st = self.state
                 running = st.trial_running.numpy()
                 if on_finished is not None:
-                    ended = np.flatnonzero((running == 0) & ~self._reported)
+                    ended = self._origin[(running == 0) & ~self._reported[self._origin]]
                     if len(ended):
                         self._reported[ended] = True
                         self.wall_time += time.perf_counter() - t0
@@ -727,6 +740,12 @@ class Simulation:
                         on_finished(self.results(ended))
                 if not running.any() or (max_steps is not None and done_steps >= max_steps):
                     break
+                n_running = int(running.sum())
+                if (self.save_every is None and n_running <= self.compact_fraction * st.T
+                        and st.T - n_running >= COMPACT_MIN_TRIALS):  # fmt: skip
+                    self.compact()
+                    st = self.state
+                    running = st.trial_running.numpy()
                 self.rebuild_lists()
                 snap = self._snapshot = self.state.snapshot(self._snapshot) if chunk > 1 else None
                 self.stale.zero_()
@@ -768,8 +787,8 @@ class Simulation:
         for k in np.flatnonzero(was_running):
             frame = x[k].copy()
             frame[alive[k] == 0] = np.nan
-            self._frames[k].append(frame)
-            self._frame_steps[k].append(int(steps[k]))
+            self._frames[self._origin[k]].append(frame)
+            self._frame_steps[self._origin[k]].append(int(steps[k]))
 
     # -- checkpoints ------------------------------------------------------------------
     def checkpoint(self) -> dict[str, np.ndarray]:
@@ -781,12 +800,14 @@ class Simulation:
         st = self.state
         rows = np.flatnonzero(st.trial_running.numpy())
         out: dict[str, np.ndarray] = {
-            "w_over_d": np.array([self.trials[k].w_over_d for k in rows], dtype=np.float64),
-            "g": np.array([self.trials[k].g for k in rows], dtype=np.float64),
-            "seed": np.array([self.trials[k].seed for k in rows], dtype=np.int64),
-            "radius": self.initial_radii[rows],
+            "w_over_d": np.array([self.trials[self._origin[k]].w_over_d for k in rows], dtype=np.float64),
+            "g": np.array([self.trials[self._origin[k]].g for k in rows], dtype=np.float64),
+            "seed": np.array([self.trials[self._origin[k]].seed for k in rows], dtype=np.int64),
+            "radius": self.initial_radii[self._origin[rows]],
         }
         for name in BatchState.EVOLVING:
+            if name in ("pairs", "pair_count") and not self.listed_pairs:
+                continue  # unused without the 2017 contact list (and the largest per-particle array)
             values = getattr(st, name).numpy()
             if not name.startswith("trial_"):
                 values = values.reshape(st.T, st.N, *values.shape[1:])
@@ -810,9 +831,9 @@ class Simulation:
         st = self.state
         rows, slots = np.asarray(rows, dtype=np.intp), np.asarray(slots, dtype=np.intp)
         for r, k in zip(rows, slots):
-            spec = self.trials[k]
+            spec = self.trials[self._origin[k]]
             same = (float(saved["w_over_d"][r]), float(saved["g"][r]), int(saved["seed"][r])) == (spec.w_over_d, spec.g, spec.seed)
-            if not same or not np.array_equal(saved["radius"][r], self.initial_radii[k]):
+            if not same or not np.array_equal(saved["radius"][r], self.initial_radii[self._origin[k]]):
                 raise ConfigError(
                     f"checkpoint row {r} is not trial (w/d {spec.w_over_d:g}, g {spec.g:g}, seed {spec.seed}) "
                     "of this configuration (another seed, or a fill made by another version)"
@@ -829,9 +850,41 @@ class Simulation:
             view[slots] = rows_values
             target.assign(values)
 
+    def compact(self) -> None:
+        """Drop the ended trials from the state: keep their results, move the
+        running ones into a batch of their own (checkpoint -> resume_trials, so
+        they go on bit for bit), and start the next chunk from fresh lists and a
+        fresh step graph.  Trials keep their indices in results()."""
+        st = self.state
+        running = st.trial_running.numpy()
+        slots = np.flatnonzero(running)
+        ended = np.flatnonzero(running == 0)
+        for k, result in zip(self._origin[ended], self._results_at_slots(ended)):
+            self._kept.setdefault(int(k), result)
+        saved = self.checkpoint()
+        origin = self._origin[slots]
+        specs = [self.trials[k] for k in origin]
+        with wp.ScopedDevice(self.device):
+            self.state = BatchState(self.scalar, self.device, saved["x"].reshape(-1, 2), self.initial_radii[origin].reshape(-1),
+                                    specs, self.config)  # fmt: skip
+            self._origin = origin
+            self._setup_scratch()
+            rows = np.arange(len(origin))
+            self.resume_trials(saved, rows, rows)
+        self._step_graph = None
+        self._snapshot = None
+
     # -- results --------------------------------------------------------------------
     def results(self, indices: Sequence[int] | None = None) -> list[TrialResult]:
         """The trials' results (all, or those at `indices`, in that order)."""
+        indices = range(len(self.trials)) if indices is None else [int(k) for k in indices]
+        slot_of = {int(k): s for s, k in enumerate(self._origin)}
+        live = [k for k in indices if k not in self._kept]
+        computed = dict(zip(live, self._results_at_slots([slot_of[k] for k in live])))
+        return [self._kept[k] if k in self._kept else computed[k] for k in indices]
+
+    def _results_at_slots(self, slots: Sequence[int]) -> list[TrialResult]:
+        """The results of the trials in these slots of the state, in that order."""
         st = self.state
         N = st.N
         status = st.trial_status.numpy()
@@ -846,8 +899,8 @@ class Simulation:
         exit_time = st.exit_time.numpy().reshape(st.T, N)
         cause = self.trial_unstable.numpy()
         out = []
-        for k in range(len(self.trials)) if indices is None else indices:
-            spec = self.trials[k]
+        for k in slots:
+            spec = self.trials[self._origin[k]]
             code = int(status[k])
             outcome = STATUS_NAMES.get(code, "running")
             keep = np.flatnonzero(exited[k] == 0).astype(np.int32)
@@ -873,7 +926,7 @@ class Simulation:
                 )
             elif cg_fail[k]:
                 message = f"conjugate gradients hit max_cg_iter in {int(cg_fail[k])} stages"
-            positions, radii = x[k, keep].copy(), self.initial_radii[k, keep].copy()
+            positions, radii = x[k, keep].copy(), self.initial_radii[self._origin[k], keep].copy()
             arch = np.zeros(0, dtype=np.int32)
             if outcome == "clogged":
                 scene = self.config.with_condition(w_over_d=spec.w_over_d).scene
@@ -899,8 +952,8 @@ class Simulation:
                     final_radii=radii,
                     arch_ids=arch,
                     message=message,
-                    frames=np.array(self._frames[k], dtype=np.float32).reshape(-1, N, 2),
-                    frame_steps=np.array(self._frame_steps[k], dtype=np.int64),
+                    frames=np.array(self._frames[self._origin[k]], dtype=np.float32).reshape(-1, N, 2),
+                    frame_steps=np.array(self._frame_steps[self._origin[k]], dtype=np.int64),
                 )
             )
         return out

@@ -214,3 +214,30 @@ def test_chunk_reach_changes_only_how_often_lists_are_rebuilt(monkeypatch):
             assert (a.outcome, a.steps, a.n_exited) == (b.outcome, b.steps, b.n_exited)
             np.testing.assert_array_equal(a.exit_times, b.exit_times)
             np.testing.assert_array_equal(a.final_positions, b.final_positions)
+
+
+@pytest.mark.parametrize("preset_name", ["paper", "weeks2017"])
+def test_compacting_a_batch_changes_no_trial(preset_name, monkeypatch):
+    """Simulation.compact moves the running trials into a batch of their own as
+    others end: every trial, the compacted-away ones and those that ran on, ends
+    bit for bit as in the uncompacted batch, and keeps its index."""
+    import hopper.engine as engine
+
+    cfg = config(30, solver="lagged", preset_name=preset_name)
+    if preset_name == "weeks2017":
+        cfg = replace(cfg, scene=replace(cfg.scene, half_width=8.0))
+    specs = [TrialSpec(w, 0.05, s) for s, w in enumerate([3.0, 0.6, 2.5, 0.7, 1.5, 3.0, 0.8, 2.0])]
+    plain = Simulation(cfg, specs, "cpu")
+    plain.compact_fraction = 0.0
+    expected = plain.run()
+    monkeypatch.setattr(engine, "COMPACT_MIN_TRIALS", 1)
+    sim = Simulation(cfg, specs, "cpu")
+    sim.compact_fraction = 0.9
+    reported = []
+    got = sim.run(on_finished=reported.extend)
+    assert len(sim._origin) < len(specs)  # it did compact
+    assert sorted(r.seed for r in reported) == sorted(s.seed for s in specs)
+    for a, b in zip(got, expected):
+        assert (a.seed, a.outcome, a.steps, a.n_exited) == (b.seed, b.outcome, b.steps, b.n_exited)
+        np.testing.assert_array_equal(a.exit_times, b.exit_times)
+        np.testing.assert_array_equal(a.final_positions, b.final_positions)
