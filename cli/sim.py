@@ -89,7 +89,7 @@ def sim(
     precision: Optional[str] = typer.Option(None, "--precision", help="float64 or float32 [float64]."),
     tol: Optional[float] = typer.Option(None, "--tol", help="Relative residual of the exact solve [1e-8]."),
     max_time: Optional[float] = typer.Option(None, "--max-time", help="Simulated time budget after opening [1e4/g]; past it: timeout."),
-    half_width: Optional[float] = typer.Option(None, "--half-width", help="Side walls at x = +-X [<R>] [preset: 30]."),
+    half_width: Optional[float] = typer.Option(None, "--half-width", help="Side walls at x = +-X [<R>] [default: none]."),
     wall_angle: Optional[float] = typer.Option(None, "--wall-angle", help="Slanted walls' angle from the horizontal [degrees] [34]."),
     workers: int = typer.Option(0, "--workers", help="CPU worker processes [0: one per core]."),
     batch: Optional[int] = typer.Option(None, "--batch", help="Trials per launch [CPU: 1, CUDA: all]."),

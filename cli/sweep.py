@@ -96,7 +96,7 @@ def sweep(
     precision: Optional[str] = typer.Option(None, "--precision", help="float64 or float32 (default float64); several: one archive each."),
     tol: Optional[str] = typer.Option(None, "--tol", help="Relative residual of the exact solve (default 1e-8)."),
     max_time: Optional[str] = typer.Option(None, "--max-time", help="Simulated time budget after opening (default 1e4/g); past it: timeout."),
-    half_width: Optional[str] = typer.Option(None, "--half-width", help="Side walls at x = +-X in <R> (preset: 30); 'none': no side walls."),
+    half_width: Optional[str] = typer.Option(None, "--half-width", help="Side walls at x = +-X in <R> (default: none); 'none': no side walls."),
     wall_angle: Optional[str] = typer.Option(None, "--wall-angle", help="Slanted walls' angle from the horizontal in degrees (default 34)."),
     set_values: Optional[List[str]] = typer.Option(None, "--set", help="Any configuration field: section.field=VALUES, e.g. protocol.clog_speed=1e-9 (repeatable)."),
     device: str = typer.Option("cpu", "--device", "-d", help="cpu, cuda, cuda:k, or auto (each worker its GPU if it has one, else cpu)."),

@@ -32,16 +32,17 @@ class Scene:
     """Exit width w in mean diameters d = 2<R>."""
     wall_angle_deg: float = 34.0
     """Angle of the slanted walls from the horizontal (paper: 34 degrees)."""
-    half_width: float | None = 30.0
-    """X: vertical side walls at x = +-X above the wedge.  None: slanted walls rise
-    forever (the 2017 reference code).  30 follows the 2017 code's plotting window
-    (x in [-30, 30]); the paper does not state it.  With 800 particles the settled
-    pile stands about 60 <R> high."""
+    half_width: float | None = None
+    """X: vertical side walls at x = +-X above the wedge, or None: the slanted walls
+    rise without side walls, as in the 2017 code that made the paper's data (its
+    `narrow` option off).  Side walls confine a tall pile: with X = 30 an 800-particle
+    pile stands ~60 <R> high and clogs much later in the drain (docs/model.md)."""
     polydispersity: float = 0.1
     """Standard deviation of R / <R>; radii Gaussian, clipped at +-clip_sigma."""
     clip_sigma: float = 3.0
-    outlet_walls: bool = False
-    """Vertical walls x = +-w/2 below the exit (an exit channel), as in the 2017 code."""
+    outlet_walls: bool = True
+    """Vertical walls x = +-w/2 below the exit (an exit channel), as the 2017 code
+    always has (its `nooutlet` keyword only changes a clamp); False: an open bottom."""
 
     @property
     def exit_half_width(self) -> float:
@@ -208,7 +209,8 @@ trajectories keep)."""
 def preset(name: str) -> SimConfig:
     """Named model variants on the same code path.
 
-    - ``paper``: the model as the paper's Simulation Methods state it.
+    - ``paper``: the model as the paper's Simulation Methods state it, in the
+      hopper the paper simulated: the 2017 code's (no side walls, an exit channel).
     - ``weeks2017``: the group's 2017 reference code, hopperbub16 (docs/model.md
       lists each detail and the test that pins it): lagged Jacobi velocities
       started from the step's mean velocity, pairs within 1.1 (R_i + R_j) from a
