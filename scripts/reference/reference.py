@@ -186,49 +186,17 @@ def run_stats(
     )  # fmt: skip
 
 
-def discharge_window(times: np.ndarray, in_hopper: np.ndarray, n0: int, upper: float = 0.9, lower: float = 0.3):
-    """(particles out, time taken) while the hopper holds upper N0 -> lower N0, the
-    crossing times interpolated linearly between saved frames; None when the count
-    never falls to lower N0 (the trial clogged first)."""
-    hi, lo = upper * n0, lower * n0
-
-    def crossing(level: float) -> float | None:
-        below = np.flatnonzero(in_hopper <= level)
-        if not len(below):
-            return None
-        k = below[0]
-        if k == 0:
-            return float(times[0])
-        n1, n2, t1, t2 = in_hopper[k - 1], in_hopper[k], times[k - 1], times[k]
-        return float(t1 + (t2 - t1) * (n1 - level) / (n1 - n2))
-
-    t_hi, t_lo = crossing(hi), crossing(lo)
-    if t_hi is None or t_lo is None or t_lo <= t_hi:
-        return None
-    return hi - lo, t_lo - t_hi
-
-
 def summarise(runs: list[dict]) -> dict:
-    """Discharge rate (pooled: particles out / time taken, over the trials that
-    drained through the window) with its standard error over trials, and outcome counts."""
-    rates, outs, spans = [], [], []
+    """Outcome counts and the pooled discharge rate (hopper/analysis/discharge.py)
+    of stats runs, from the count in the hopper at their saved frames."""
+    from hopper.analysis.discharge import pooled_rate, window_from_counts
+
+    windows = []
     for r in runs:
         times = np.asarray(r["frame_steps"], dtype=np.float64) * r["dt"]
-        window = discharge_window(times - times[0] if len(times) else times, np.asarray(r["in_hopper"]), r["n_particles"])
-        if window is not None:
-            outs.append(window[0])
-            spans.append(window[1])
-            rates.append(window[0] / window[1])
-    n = len(rates)
+        windows.append(window_from_counts(times - times[0], np.asarray(r["in_hopper"]), r["n_particles"]) if len(times) else None)
     counts = {k: sum(r["outcome"] == k for r in runs) for k in ("drained", "clogged", "timeout")}
-    summary = {"trials": len(runs), **counts, "rate_trials": n}
-    if n:
-        pooled = float(np.sum(outs) / np.sum(spans))
-        # standard error of a ratio estimator over independent trials
-        resid = np.asarray(outs) - pooled * np.asarray(spans)
-        se = float(np.sqrt(np.sum(resid**2) / max(n - 1, 1) / n) / np.mean(spans)) if n > 1 else float("nan")
-        summary.update(rate=pooled, rate_se=se, rate_per_trial_sd=float(np.std(rates, ddof=1)) if n > 1 else float("nan"))
-    return summary
+    return {"trials": len(runs), **counts, **pooled_rate(windows).as_dict()}
 
 
 # -- a given state: trajectories ------------------------------------------------------------
