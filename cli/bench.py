@@ -1,4 +1,4 @@
-"""`hopper bench`: speed, accuracy and stability benchmarks."""
+"""`hopper bench`: speed, accuracy and stability benchmarks, and the device suite."""
 
 from __future__ import annotations
 
@@ -240,9 +240,9 @@ def stability(
         return "-" if x is None else f"{x:.3g}"
 
     for r in stab["rows"]:
-        p, l = r["pile"], r["lone"]
+        p, lone = r["pile"], r["lone"]
         table.add_row(f"{r['integrator']} {r['solver']}", f(p["linear_dt"]), f(p["stable_dt"]), f(p["flagged_dt"]),
-                      f(l["linear_dt"]), f(l["stable_dt"]), f(l["flagged_dt"]))  # fmt: skip
+                      f(lone["linear_dt"]), f(lone["stable_dt"]), f(lone["flagged_dt"]))  # fmt: skip
     console.print(table)
     if float32:
         fl = float32_floor()
@@ -255,6 +255,34 @@ def stability(
     out.mkdir(parents=True, exist_ok=True)
     (out / "bench_stability.json").write_text(json.dumps(_json_safe(doc), indent=2))
     console.print(f"wrote {out / 'bench_stability.json'}")
+
+
+@bench_app.command("suite")
+@user_errors
+def suite(
+    device: str = typer.Option("cuda", "--device", "-d", help="cuda or cuda:k (cpu: a smoke run, CUDA comparisons skipped)."),
+    out: Path = typer.Option(Path("bench/gpu_suite.json"), "--out", "-o",
+                             help="The report (JSON, rewritten after every section); bench_speed.json/.png beside it."),  # fmt: skip
+    size: str = typer.Option("full", "--size", help="full, quick (no N = 80,000 in bench_speed) or tiny (seconds, on the CPU)."),
+    only: str = typer.Option("", "--only", help="Comma-separated sections to run (default: all)."),
+) -> None:
+    """CPU against CUDA (forces, velocities, a short trajectory), determinism and
+    batch invariance on the device, and its speed: bench speed, bench_core, the
+    bandwidth probe, where a step's time goes.  Exits 1 if a section failed."""
+    from hopper.bench import SUITE_SIZES, device_suite
+    from hopper.campaign import git_commit
+
+    if size not in SUITE_SIZES:
+        raise fail(f"unknown --size {size!r}; choose one of: {', '.join(SUITE_SIZES)}")
+    if out.suffix != ".json":
+        raise fail(f"--out must name a .json file, got {str(out)!r}")
+    sections = [s.strip() for s in only.split(",") if s.strip()] or None
+    report = device_suite(device, out, SUITE_SIZES[size], sections, git_commit(),
+                          lambda line: console.print(line, highlight=False, soft_wrap=True, markup=False))  # fmt: skip
+    failed = [name for name, sec in report["sections"].items() if isinstance(sec, dict) and sec.get("ok") is False]
+    console.print(f"wrote {out}")
+    if failed:
+        raise fail(f"section(s) failed: {', '.join(failed)} (tracebacks in {out})", code=1)
 
 
 def register(app: typer.Typer) -> None:

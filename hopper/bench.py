@@ -1,12 +1,14 @@
-"""Speed benchmarks (`hopper bench speed`).
+"""Speed benchmarks (`hopper bench speed`, `scaling`) and the device suite
+(`hopper bench suite`).
 
 A measurement starts from a dense pile (every particle touching ~4-6 others, as
 in a settled hopper), runs a warm-up that compiles the kernels and captures the
 step, then times whole steps through the engine's real loop (neighbour-list
-rebuilds and per-chunk bookkeeping included; not the final collection of every
-trial's result, which a campaign does once per trial, at its end; BENCHMARKS.md,
-session 24).  The figure of merit is particle-steps per second: (trials x
-particles x steps) / wall seconds.
+rebuilds and per-chunk bookkeeping included).  It does not time the final
+collection of every trial's result: a campaign does that once per trial, at its
+end, a million steps later, so in a 1,000-step benchmark it would be an artefact
+of the benchmark.  The figure of merit is particle-steps per second: (trials x
+particles x steps) / wall seconds.  Measured numbers: BENCHMARKS.md.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ import datetime as _dt
 import json
 import math
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -271,3 +273,383 @@ def write_report(rows: list[dict], out_dir: Path, commit: str) -> tuple[Path, Pa
     fig.savefig(png_path, dpi=120)
     plt.close(fig)
     return json_path, png_path
+
+
+# -- the device suite (`hopper bench suite`) ------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SuiteSizes:
+    """Sizes of the device suite's sections.  The defaults are the suite run on a
+    GPU (1024 trials x 800 particles: the paper's scene, batched as a campaign
+    batches it); :meth:`tiny` is a smoke run of every section on the CPU in
+    seconds."""
+
+    compare_particles: int = 300
+    """Particles of each random pile whose forces and velocities CPU and device compare."""
+    compare_piles: int = 3
+    trajectory_particles: int = 200
+    trajectory_steps: int = 2000
+    determinism_particles: int = 60
+    """Particles of the trials run to their end (alone, again, in a batch, on the CPU)."""
+    determinism_max_steps: int | None = None
+    """Stop those trials after this many steps (None: at their end)."""
+    speed_particles: tuple[int, ...] = (800, 8000, 80000)
+    lagged_trials: tuple[int, ...] = (1, 16, 128, 1024, 4096)
+    exact_trials: tuple[int, ...] = (1, 128, 1024)
+    speed_steps: int = 200
+    exact_steps: int = 100
+    """Timed steps of the exact solver in bench_core (each costs ~16 CG iterations a stage)."""
+    short_steps: int = 50
+    """Timed steps of the implicit and float32 points."""
+    implicit_trials: tuple[int, ...] = (128, 1024)
+    profile_particles: int = 800
+    profile_trials: int = 1024
+    chunk_profile_steps: int = 400
+    loop_profile_steps: int = 1000
+    copy_elements: int = 1 << 27
+    """float64 elements of the bandwidth probe's device copy (1 GiB)."""
+
+    @classmethod
+    def quick(cls) -> "SuiteSizes":
+        """The GPU suite without N = 80,000 in bench_speed (leaves device time for campaigns)."""
+        return cls(speed_particles=(800, 8000))
+
+    @classmethod
+    def tiny(cls) -> "SuiteSizes":
+        """Every section on a few dozen particles: a check that the suite runs, not a measurement."""
+        return cls(compare_particles=40, compare_piles=2, trajectory_particles=30, trajectory_steps=40,
+                   determinism_particles=12, determinism_max_steps=1500, speed_particles=(40, 80),
+                   lagged_trials=(1, 2), exact_trials=(1, 2), speed_steps=10, exact_steps=5, short_steps=5,
+                   implicit_trials=(1, 2), profile_particles=40, profile_trials=2, chunk_profile_steps=20,
+                   loop_profile_steps=20, copy_elements=1 << 10)  # fmt: skip
+
+
+SUITE_SIZES = {"full": SuiteSizes(), "quick": SuiteSizes.quick(), "tiny": SuiteSizes.tiny()}
+
+SUITE_SECTIONS = (
+    "cpu_vs_cuda_forces_and_velocity",
+    "cpu_vs_cuda_short_trajectory",
+    "cuda_determinism_and_batch_invariance",
+    "bench_speed",
+    "bench_core",
+    "bandwidth_probe",
+    "chunk_profile",
+    "loop_profile",
+    "bench_implicit_and_float32",
+)
+"""The suite's sections, in the order they run.  On the CPU the two that compare
+the CPU with CUDA and the bandwidth probe (CUDA kernel timers) are skipped; the
+determinism section then checks the CPU against itself."""
+
+NEEDS_CUDA = frozenset({"cpu_vs_cuda_forces_and_velocity", "cpu_vs_cuda_short_trajectory", "bandwidth_probe"})
+
+
+def _suite_config(n_particles: int, solver: str, half_width: float = 12.0) -> SimConfig:
+    c = preset("paper")
+    return replace(c, scene=replace(c.scene, n_particles=n_particles, half_width=half_width),
+                   numerics=replace(c.numerics, solver=solver))  # fmt: skip
+
+
+def _random_pile(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(positions (n, 2), radii (n,)) [<R>]: overlapping disks scattered over the
+    lower hopper, so that contacts, walls and corners all act."""
+    r = np.clip(1.0 + 0.1 * rng.standard_normal(n), 0.7, 1.3)
+    x = np.column_stack([rng.uniform(-8, 8, n), rng.uniform(-1.5, 14, n)])
+    return x, r
+
+
+def _with_chunk_reach(reach: float, fn):
+    """fn() with hopper.engine.CHUNK_REACH set to reach (results never depend on it, only speed)."""
+    import hopper.engine as engine
+
+    saved = engine.CHUNK_REACH
+    engine.CHUNK_REACH = reach
+    try:
+        return fn()
+    finally:
+        engine.CHUNK_REACH = saved
+
+
+class DeviceSuite:
+    """The device suite: CPU against CUDA (forces, velocities, a short trajectory),
+    determinism and batch invariance on the device, and its speed (bench_speed,
+    bench_core, the bandwidth probe, where a step's time goes).
+
+    Each section's result is written to `out` (JSON) as soon as it ends, so a run
+    cut short still leaves what it measured; a section that raises is recorded
+    with its traceback (``"ok": false``) and the others still run."""
+
+    def __init__(self, device: str, out: Path, sizes: SuiteSizes, only=None, commit: str = "unknown", progress=None):
+        import warp as wp
+
+        from hopper.engine import resolve_device
+
+        self.dev = resolve_device(device)
+        self.device = self.dev.alias
+        self.on_cuda = self.dev.is_cuda
+        self.out, self.sizes, self.progress = Path(out), sizes, progress or (lambda line: None)
+        self.only = None if only is None else set(only)
+        self.report: dict = {"sections": {}, "device": self.dev.name, "warp": wp.__version__, "commit": commit}
+
+    def save(self) -> None:
+        """Write the report so far (whole or not at all: written beside, then renamed)."""
+        self.out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.out.with_name(self.out.name + ".tmp")
+        tmp.write_text(json.dumps(self.report, indent=2, default=str))
+        tmp.replace(self.out)
+
+    def run(self) -> dict:
+        import traceback
+
+        self.save()
+        for name in SUITE_SECTIONS:
+            if self.only is not None and name not in self.only:
+                continue
+            if name in NEEDS_CUDA and not self.on_cuda:
+                self.report["sections"][name] = {"skipped": f"needs a CUDA device, ran on {self.device}"}
+                self.progress(f"{name}: skipped (needs a CUDA device)")
+                self.save()
+                continue
+            t0 = time.perf_counter()
+            try:
+                self.report["sections"][name] = {"result": getattr(self, name)(), "ok": True}
+            except Exception:
+                self.report["sections"][name] = {"ok": False, "error": traceback.format_exc()}
+            self.report["sections"][name]["seconds"] = time.perf_counter() - t0
+            self.progress(f"{name} {json.dumps(self.report['sections'][name], default=str)[:2000]}")
+            self.save()
+        return self.report
+
+    def _row(self, row: dict) -> None:
+        self.progress(json.dumps(row))
+
+    # -- correctness -----------------------------------------------------------------
+    def cpu_vs_cuda_forces_and_velocity(self) -> dict:
+        """Forces, diagonals and one velocity solve of random piles, CPU against the device."""
+        z = self.sizes
+        rng = np.random.default_rng(1)
+        piles = [_random_pile(rng, z.compare_particles) for _ in range(z.compare_piles)]
+        init = (np.stack([p[0] for p in piles]), np.stack([p[1] for p in piles]))
+        res = {}
+        for solver in ("exact", "lagged"):
+            cfg = _suite_config(z.compare_particles, solver)
+            specs = [TrialSpec(1.3, 0.02, k) for k in range(z.compare_piles)]
+            got = {}
+            for dev in ("cpu", self.device):
+                s = Simulation(cfg, specs, dev, initial=init)
+                F, diag = s.force_and_diagonal()
+                got[dev] = (F, diag, s.stage_velocity())
+            cpu, other = got["cpu"], got[self.device]
+            res[solver] = {
+                "max_abs_force_diff": float(np.abs(cpu[0] - other[0]).max()),
+                "max_abs_diag_diff": float(np.abs(cpu[1] - other[1]).max()),
+                "max_abs_velocity_diff": float(np.abs(cpu[2] - other[2]).max()),
+                "max_abs_velocity": float(np.abs(cpu[2]).max()),
+            }
+        return res
+
+    def cpu_vs_cuda_short_trajectory(self) -> dict:
+        """Positions after a short trajectory of one trial, CPU against the device."""
+        z = self.sizes
+        res = {}
+        for solver in ("exact", "lagged"):
+            cfg = _suite_config(z.trajectory_particles, solver)
+            pos = {}
+            for dev in ("cpu", self.device):
+                s = Simulation(cfg, [TrialSpec(1.4, 0.05, 3)], dev)
+                s.run(max_steps=z.trajectory_steps)
+                pos[dev] = s.state.x.numpy()
+            diff = float(np.abs(pos["cpu"] - pos[self.device]).max())
+            res[solver] = {"steps": z.trajectory_steps, "max_abs_position_diff": diff}
+        return res
+
+    def cuda_determinism_and_batch_invariance(self) -> dict:
+        """One trial run to its end twice alone and once in a batch of three with
+        other conditions, on the device, and once on the CPU: the device repeats
+        itself bit for bit, a trial does not depend on its batch, and the CPU
+        reaches the same outcome."""
+        z = self.sizes
+        res = {}
+        for solver in ("exact", "lagged"):
+            cfg = _suite_config(z.determinism_particles, solver, half_width=8.0)
+
+            def run(specs, device, k=0):
+                return Simulation(cfg, specs, device).run(max_steps=z.determinism_max_steps)[k]
+
+            alone = run([TrialSpec(1.5, 0.05, 5)], self.device)
+            again = run([TrialSpec(1.5, 0.05, 5)], self.device)
+            batch = run([TrialSpec(2.5, 0.05, 9), TrialSpec(1.5, 0.05, 5), TrialSpec(0.7, 0.08, 3)], self.device, 1)
+            cpu = run([TrialSpec(1.5, 0.05, 5)], "cpu")
+
+            def same(a, b) -> bool:
+                return bool(np.array_equal(a.final_positions, b.final_positions)
+                            and np.array_equal(a.exit_times, b.exit_times, equal_nan=True))  # fmt: skip
+
+            res[solver] = {
+                "outcome": [alone.outcome, again.outcome, batch.outcome, cpu.outcome],
+                "steps": [alone.steps, again.steps, batch.steps, cpu.steps],
+                "run_to_run_identical": same(alone, again),
+                "batch_identical": same(alone, batch),
+                "cpu_same_outcome": alone.outcome == cpu.outcome,
+                "n_remaining_cuda_cpu": [alone.n_remaining, cpu.n_remaining],
+            }
+        return res
+
+    # -- speed -----------------------------------------------------------------------
+    def bench_speed(self) -> list[dict]:
+        """`hopper bench speed` over trials per launch and N, both solvers; also
+        writes bench_speed.json and its chart beside the report."""
+        z = self.sizes
+        rows: list[dict] = []
+        for solver, trials in (("lagged", list(z.lagged_trials)), ("exact", list(z.exact_trials))):
+            rows += speed_suite(self.device, list(z.speed_particles), trials, [solver], z.speed_steps, progress=self._row)
+            self.report["sections"]["bench_speed_rows"] = rows
+            self.save()
+        try:
+            write_report(rows, self.out.parent, self.report["commit"])
+        except ImportError as exc:  # an install without matplotlib: the chart is drawn elsewhere from the rows
+            self.progress(f"no chart: {exc}")
+        return rows
+
+    def bench_core(self) -> list[dict]:
+        """The short re-measure: N = 800 only (profile_particles), lagged RK4 over the
+        trials axis, the exact solver and the implicit method (dt 10) at 1024 trials."""
+        z = self.sizes
+        n = z.profile_particles
+        rows = speed_suite(self.device, [n], list(z.lagged_trials), ["lagged"], z.speed_steps, progress=self._row)
+        rows += speed_suite(self.device, [n], [z.profile_trials], ["exact"], z.exact_steps, progress=self._row)
+        base = preset("paper")
+        implicit = replace(base, numerics=replace(base.numerics, integrator="implicit", dt=10.0, solver="exact"))
+        for t in z.implicit_trials:
+            rows.append(speed_point(implicit, self.device, n, t, z.short_steps))
+            self._row(rows[-1])
+        self.report["sections"]["bench_core_rows"] = rows
+        self.save()
+        return rows
+
+    def bandwidth_probe(self) -> dict:
+        """The device's streaming bandwidth (a device copy), and the time of each
+        kernel of one lagged RK4 step (CUDA events per launch, 10 steps outside the graph)."""
+        import warp as wp
+
+        z = self.sizes
+        n = z.copy_elements
+        a = wp.zeros(n, dtype=wp.float64, device=self.device)
+        b = wp.zeros(n, dtype=wp.float64, device=self.device)
+        wp.copy(b, a)
+        wp.synchronize()
+        t0 = time.perf_counter()
+        for _ in range(20):
+            wp.copy(b, a)
+        wp.synchronize()
+        copy_gbs = 20 * 2 * n * 8 / (time.perf_counter() - t0) / 1e9
+        base = preset("paper")
+        sim = dense_batch(replace(base, numerics=replace(base.numerics, solver="lagged")), self.device,
+                          z.profile_particles, z.profile_trials)  # fmt: skip
+        sim.run(max_steps=20)
+        with wp.ScopedDevice(self.device):
+            with wp.ScopedTimer("step", print=False, cuda_filter=wp.TIMING_KERNEL, synchronize=True) as timer:
+                for _ in range(10):
+                    sim.step()
+        per_kernel: dict = {}
+        for r in timer.timing_results:
+            per_kernel.setdefault(r.name, []).append(r.elapsed)
+        return {"copy_GB_per_s": copy_gbs, "particles": z.profile_trials * z.profile_particles,
+                "kernel_ms_per_step": {k: sum(v) / 10 for k, v in per_kernel.items()},
+                "launches_per_step": len(timer.timing_results) / 10}  # fmt: skip
+
+    def chunk_profile(self) -> dict:
+        """Where a lagged RK4 step's time goes besides the kernels: the list rebuild
+        of each chunk, the graph replay alone, and run() with its chunks (rebuild,
+        snapshot, host checks), for two Verlet skins and two chunk reaches
+        (hopper.engine.CHUNK_REACH).  Results depend on neither: sums run over
+        sorted lists, extra entries add exact zeros, and a stale chunk is redone."""
+        import warp as wp
+
+        z = self.sizes
+        P = z.profile_trials * z.profile_particles
+        base = preset("paper")
+        out = {}
+        for skin, reach in ((0.5, 0.2), (0.5, 0.4), (1.0, 0.2), (1.0, 0.4)):
+
+            def measure(skin=skin):
+                cfg = replace(base, numerics=replace(base.numerics, solver="lagged", skin=skin))
+                sim = dense_batch(cfg, self.device, z.profile_particles, z.profile_trials)
+                sim.run(max_steps=40)
+                with wp.ScopedDevice(self.device):
+                    wp.synchronize()
+                    t0 = time.perf_counter()
+                    for _ in range(10):
+                        sim.rebuild_lists()
+                    wp.synchronize()
+                    rebuild = (time.perf_counter() - t0) / 10
+                    t0 = time.perf_counter()
+                    for _ in range(100):
+                        sim.launch_step()
+                    wp.synchronize()
+                    graph_step = (time.perf_counter() - t0) / 100
+                calls = {"rebuild": 0, "restore": 0}
+                rebuild_lists, restore = sim.rebuild_lists, sim.state.restore
+
+                def counted(fn, key):
+                    def wrapped(*a):
+                        calls[key] += 1
+                        return fn(*a)
+
+                    return wrapped
+
+                sim.rebuild_lists = counted(rebuild_lists, "rebuild")
+                sim.state.restore = counted(restore, "restore")
+                t0 = time.perf_counter()
+                sim.run(max_steps=z.chunk_profile_steps)
+                run_step = (time.perf_counter() - t0) / z.chunk_profile_steps
+                return {
+                    "rebuild_ms": 1e3 * rebuild, "graph_step_ms": 1e3 * graph_step, "run_step_ms": 1e3 * run_step,
+                    f"chunks_in_{z.chunk_profile_steps}_steps": calls["rebuild"], "rolled_back": calls["restore"],
+                    "mean_list_length": float(sim.nbr_count.numpy().mean()),
+                    "graph_particle_steps_per_s": P / graph_step, "run_particle_steps_per_s": P / run_step,
+                }  # fmt: skip
+
+            out[f"skin {skin} reach {reach}"] = _with_chunk_reach(reach, measure)
+        return out
+
+    def loop_profile(self) -> dict:
+        """run()'s wall time by part (:func:`loop_profile`; lagged RK4, as `hopper
+        bench speed`), at the chunk reaches 0.2, 0.3 (the default) and 0.4."""
+        z = self.sizes
+        base = preset("paper")
+        cfg = replace(base, numerics=replace(base.numerics, solver="lagged"))
+        out = {}
+        for reach in (0.2, 0.3, 0.4):
+            run = lambda: loop_profile(cfg, self.device, z.profile_particles, z.profile_trials, z.loop_profile_steps)  # noqa: E731
+            out[f"reach {reach}"] = _with_chunk_reach(reach, run)
+        return out
+
+    def bench_implicit_and_float32(self) -> list[dict]:
+        """The implicit method at dt = 1 (exact CG) and lagged RK4 in float32."""
+        z = self.sizes
+        rows = []
+        base = preset("paper")
+        for integ, dt, prec in (("implicit", 1.0, "float64"), ("rk4", 0.1, "float32")):
+            solver = "lagged" if integ == "rk4" else "exact"
+            cfg = replace(base, numerics=replace(base.numerics, integrator=integ, dt=dt, precision=prec, solver=solver))
+            for t in z.implicit_trials:
+                rows.append(speed_point(cfg, self.device, z.profile_particles, t, z.short_steps))
+                self._row(rows[-1])
+        return rows
+
+
+def device_suite(device: str, out: Path, sizes: SuiteSizes | None = None, only=None, commit: str = "unknown",
+                 progress=None) -> dict:  # fmt: skip
+    """Run the device suite on `device` and write its report to `out` (JSON:
+    {"sections": {name: {"result", "ok", "seconds"} | {"ok": false, "error"} |
+    {"skipped"}}, "device", "warp", "commit"}); return the report.  only: the
+    sections to run (default: all of SUITE_SECTIONS)."""
+    if only is not None:
+        unknown = sorted(set(only) - set(SUITE_SECTIONS))
+        if unknown:
+            from hopper.config import ConfigError
+
+            raise ConfigError(f"unknown suite section(s) {', '.join(unknown)}; choose from: {', '.join(SUITE_SECTIONS)}")
+    return DeviceSuite(device, out, sizes or SuiteSizes(), only, commit, progress).run()
