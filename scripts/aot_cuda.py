@@ -1,13 +1,15 @@
-"""Compile hopper's CUDA kernels ahead of time on a machine without a GPU.
+"""Compile hopper's CUDA kernels ahead of time, on a machine without a GPU.
 
     WARP_CACHE_PATH=.wcache python scripts/aot_cuda.py [ARCH]   (default 90: H100/H200)
 
-Warp compiles a module on first launch; on the GPU machine that costs ~1 minute of
-device time per precision and wheel.  NVRTC ships inside the warp-lang wheel, so the
-CUDA binaries can be built here: a tiny float64 simulation registers the kernels
-exactly as a campaign does (the module hash depends on the set of kernels in it),
-then `wp.compile_aot_module` writes cubin and PTX for ARCH into the kernel cache,
-which `scripts/gpu_session.sh setup` carries to the GPU machine (docs/gpu.md).
+Warp compiles a module on its first launch, about a minute per precision on a
+GPU machine.  NVRTC ships inside the warp-lang wheel, so the CUDA binaries can be
+built anywhere: a tiny float64 simulation registers the kernels exactly as a
+campaign does (a module's hash depends on the set of kernels in it), then
+`wp.compile_aot_module` writes cubin and PTX for ARCH into the kernel cache.
+Copy that cache to the GPU machine and point WARP_CACHE_PATH at it there
+(docs/gpu.md, "Kernel cache").  Build it from the same tree as the installed
+hopper: a changed kernel changes its module's hash.
 """
 
 import sys
