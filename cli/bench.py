@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Optional
 
 import typer
 from rich.table import Table
@@ -255,6 +256,47 @@ def stability(
     out.mkdir(parents=True, exist_ok=True)
     (out / "bench_stability.json").write_text(json.dumps(_json_safe(doc), indent=2))
     console.print(f"wrote {out / 'bench_stability.json'}")
+
+
+@bench_app.command("trials")
+@user_errors
+def trials_(
+    device: str = typer.Option("cpu", "--device", "-d", help="cpu, cuda or cuda:k."),
+    particles: int = typer.Option(800, "--particles", "-n", help="Particles per trial."),
+    w_over_d: str = typer.Option("1.6", "--w-over-d", "-w", help="Comma-separated w/d, one trial each."),
+    repeat: int = typer.Option(1, "--repeat", help="Repeat the w/d list this many times (e.g. 1024 trials of one w/d)."),
+    g: float = typer.Option(1e-2, "--g", "-g", help="Gravity g/F0."),
+    max_steps: Optional[int] = typer.Option(None, "--max-steps", help="Stop the batch after this many steps [at the trials' end]."),
+    chunk_reach: Optional[float] = typer.Option(None, "--chunk-reach", help="hopper.engine.CHUNK_REACH for this run [0.3]."),
+    out: Path = typer.Option(Path("bench"), "--out", "-o", help="Folder for bench_trials.json."),
+) -> None:
+    """Real trials of the paper's scene (lagged RK4, from their initial state): the
+    batch's particle-steps per second, list rebuilds, roll-backs and launched steps."""
+    import json
+
+    from hopper.bench import real_trials
+    from hopper.campaign import git_commit
+
+    try:
+        wds = [float(w) for w in w_over_d.split(",") if w.strip()]
+    except ValueError:
+        raise fail(f"--w-over-d must be a comma-separated list of numbers, got {w_over_d!r}") from None
+    if not wds or repeat < 1 or particles < 2:
+        raise fail("--w-over-d must list a value, --repeat must be >= 1 and --particles >= 2")
+    if max_steps is not None and max_steps < 1:
+        raise fail(f"--max-steps must be positive, got {max_steps}")
+    if chunk_reach is not None and not 0 < chunk_reach <= 2:
+        raise fail(f"--chunk-reach must lie in (0, 2], got {chunk_reach}")
+    row = real_trials(particles, wds * repeat, g, device, max_steps, chunk_reach)
+    row["commit"] = git_commit()
+    outcomes = {o: row["outcomes"].count(o) for o in sorted(set(row["outcomes"]))}
+    console.print(f"{row['device_name']}: {row['trials']} trials x {particles}, reach {row['reach']:g}: "
+                  f"{row['particle_steps_per_s']:.3g} particle-steps/s over {max(row['steps'])} steps, "
+                  f"{row['rebuilds']} rebuilds, {row['rollbacks']} roll-backs, {row['launched_steps']} launched steps; "
+                  f"{', '.join(f'{n} {o}' for o, n in outcomes.items())}", highlight=False, soft_wrap=True)  # fmt: skip
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "bench_trials.json").write_text(json.dumps(row, indent=2))
+    console.print(f"wrote {out / 'bench_trials.json'}")
 
 
 @bench_app.command("suite")

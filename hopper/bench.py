@@ -167,6 +167,66 @@ def rebuild_parts(sim, repeats: int = 20) -> dict:
     return {name: float(np.median(v)) for name, v in times.items()}
 
 
+def _with_chunk_reach(reach: float, fn):
+    """fn() with hopper.engine.CHUNK_REACH set to reach (results never depend on it, only speed)."""
+    import hopper.engine as engine
+
+    saved = engine.CHUNK_REACH
+    engine.CHUNK_REACH = reach
+    try:
+        return fn()
+    finally:
+        engine.CHUNK_REACH = saved
+
+
+def real_trials(
+    n_particles: int, w_over_d: list[float], g: float = 1e-2, device: str = "cpu", max_steps: int | None = None,
+    chunk_reach: float | None = None, seed: int = 1000,
+) -> dict:  # fmt: skip
+    """Run real trials of the paper's scene (lagged RK4, from their own initial
+    state, settling included; trial k at w_over_d[k], seed seed + k) in one batch
+    and count what the dense-pile benchmark cannot: neighbour-list rebuilds,
+    roll-backs and launched steps, which depend only on the trajectories (not on
+    the device), and the batch's particle-steps per second over max(steps).
+    max_steps: stop the batch there (trials still running report "running"): on a
+    GPU, the rate of a campaign's opening stretch.  chunk_reach: hopper.engine.
+    CHUNK_REACH for this run (None: the default)."""
+    import hopper.engine as engine
+
+    base = preset("paper")
+    cfg = replace(base, scene=replace(base.scene, n_particles=n_particles), numerics=replace(base.numerics, solver="lagged"))
+    reach = engine.CHUNK_REACH if chunk_reach is None else chunk_reach
+
+    def measure() -> dict:
+        sim = Simulation(cfg, [TrialSpec(w, g, seed + k) for k, w in enumerate(w_over_d)], device)
+        count = {"rebuilds": 0, "rollbacks": 0, "launched_steps": 0}
+        rebuild, restore, launch = sim.rebuild_lists, sim.state.restore, sim.launch_steps
+
+        def counted_rebuild():
+            count["rebuilds"] += 1
+            return rebuild()
+
+        def counted_restore(snap):
+            count["rollbacks"] += 1
+            return restore(snap)
+
+        def counted_launch(n):
+            count["launched_steps"] += n
+            return launch(n)
+
+        sim.rebuild_lists, sim.state.restore, sim.launch_steps = counted_rebuild, counted_restore, counted_launch
+        t0 = time.perf_counter()
+        results = sim.run(max_steps=max_steps)
+        wall = time.perf_counter() - t0
+        steps = [int(r.steps) for r in results]
+        return count | {"reach": reach, "n_particles": n_particles, "g": g, "device": sim.device.alias,
+                        "device_name": sim.device.name, "trials": len(w_over_d), "wall_s": wall,
+                        "particle_steps_per_s": len(w_over_d) * n_particles * max(steps) / wall,
+                        "outcomes": [r.outcome for r in results], "steps": steps}  # fmt: skip
+
+    return _with_chunk_reach(reach, measure)
+
+
 def _timed_point(args) -> dict:
     """Worker body for :func:`worker_scaling`: one speed point, with wall-clock
     stamps of its timed region so concurrent workers can be aggregated."""
@@ -357,18 +417,6 @@ def _random_pile(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarr
     r = np.clip(1.0 + 0.1 * rng.standard_normal(n), 0.7, 1.3)
     x = np.column_stack([rng.uniform(-8, 8, n), rng.uniform(-1.5, 14, n)])
     return x, r
-
-
-def _with_chunk_reach(reach: float, fn):
-    """fn() with hopper.engine.CHUNK_REACH set to reach (results never depend on it, only speed)."""
-    import hopper.engine as engine
-
-    saved = engine.CHUNK_REACH
-    engine.CHUNK_REACH = reach
-    try:
-        return fn()
-    finally:
-        engine.CHUNK_REACH = saved
 
 
 class DeviceSuite:

@@ -119,3 +119,33 @@ def test_bad_input_is_one_line_and_writes_nothing(tmp_path, args, message):
     assert r.exit_code == 2 and message in r.output
     assert "Traceback" not in r.output
     assert not out.exists()
+
+
+def test_real_trials_count_rebuilds_and_do_not_depend_on_the_chunk_reach():
+    """`hopper bench trials`' counts: a larger reach takes fewer list rebuilds for the
+    same trajectories (outcomes and steps identical), and every launched step is a
+    step of the batch or a redone one."""
+    from hopper.bench import real_trials
+
+    reach = engine.CHUNK_REACH
+    near = real_trials(16, [1.4, 2.4], g=0.05, max_steps=600, chunk_reach=0.1)
+    far = real_trials(16, [1.4, 2.4], g=0.05, max_steps=600, chunk_reach=0.6)
+    assert (near["outcomes"], near["steps"]) == (far["outcomes"], far["steps"])
+    assert far["rebuilds"] < near["rebuilds"]
+    for row in (near, far):
+        assert row["launched_steps"] >= max(row["steps"]) == 600
+        if row["rollbacks"] == 0:
+            assert row["launched_steps"] == 600
+        assert row["rebuilds"] >= row["rollbacks"] + 1
+    assert engine.CHUNK_REACH == reach and near["reach"] == 0.1
+
+
+def test_cli_trials_writes_its_row_and_refuses_bad_input(tmp_path):
+    runner = CliRunner()
+    r = runner.invoke(app, ["bench", "trials", "-n", "12", "-w", "2.4", "--repeat", "2", "-g", "0.05", "--max-steps", "200",
+                            "--out", str(tmp_path)])  # fmt: skip
+    assert r.exit_code == 0, r.output
+    row = json.loads((tmp_path / "bench_trials.json").read_text())
+    assert row["trials"] == 2 and row["steps"] == [200, 200] and row["n_particles"] == 12
+    r = runner.invoke(app, ["bench", "trials", "-w", "wide", "--out", str(tmp_path / "x")])
+    assert r.exit_code == 2 and "--w-over-d" in r.output and not (tmp_path / "x").exists()
