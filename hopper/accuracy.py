@@ -1,4 +1,4 @@
-"""Speed against accuracy (DESIGN.md §6): convergence orders, stability limits,
+"""Speed against accuracy (docs/design.md#numerics): convergence orders, stability limits,
 the float32 floor, and `hopper bench accuracy` (error against cost, Pareto front).
 
 Everything here drives the real engine (:class:`hopper.engine.Simulation`); no

@@ -1,10 +1,10 @@
-"""The clogging arch of a final state, and the contact forces drawn with it (DESIGN.md §3).
+"""The clogging arch of a final state, and the contact forces drawn with it (docs/design.md#outcomes).
 
 Units: mean radius <R> = 1 (mean diameter d = 2), forces in F0.  Positions are
 (n, 2) float64 centres [<R>], radii (n,) float64 [<R>].  ``docs/arch.md`` explains
 the definitions below with pictures in words.
 
-Contacts (the force law of DESIGN.md §1, read off `kernels/forces.py`):
+Contacts (the force law of docs/design.md#model, read off `kernels/forces.py`):
 
 - two disks touch when |r_i - r_j| < R_i + R_j; the force is F0 (1 - |r_ij| / (R_i + R_j));
 - a disk touches a wall when its centre is closer than R_i to it (the wall is a
@@ -163,7 +163,7 @@ def contact_forces(
 
 
 def _wall_magnitude(dist: np.ndarray, radius: np.ndarray, wall_law: str) -> np.ndarray:
-    """Wall push [F0] at centre distance `dist` < R_i (DESIGN.md §1, §7)."""
+    """Wall push [F0] at centre distance `dist` < R_i (docs/design.md#model, #the-2017-reference-code)."""
     if wall_law == "linear":
         return 1.0 - dist / radius
     if wall_law == "inverse":

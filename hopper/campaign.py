@@ -63,7 +63,7 @@ def git_commit() -> str:
 
 
 def provenance(device: str, precision: str, command_line: str | None = None) -> dict:
-    """Where and how trials were made (DESIGN.md §5)."""
+    """Where and how trials were made (docs/design.md#archive)."""
     import warp as wp
 
     from hopper.engine import resolve_device

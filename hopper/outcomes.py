@@ -1,4 +1,4 @@
-"""Per-trial results (DESIGN.md §3)."""
+"""Per-trial results (docs/design.md#outcomes)."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """Brute-force NumPy reference of the model (O(N^2), float64), for kernel tests only.
 
-Written independently from the Warp kernels, straight from DESIGN.md §1.
+Written independently from the Warp kernels, straight from docs/design.md#model.
 """
 
 import math

@@ -42,7 +42,7 @@ def simulation_delta_over_d(g: np.ndarray, F0: float = 1.0) -> np.ndarray:
 def wall_delta_over_d(g: np.ndarray, F0: float = 1.0, rho: float = 1.0, R: float = 1.0) -> np.ndarray:
     """Overlap of a particle resting on a flat wall under its weight, over d = 2R.
 
-    Wall force F0 (1 - h/R) (the wall is a particle of radius 0, DESIGN.md §1)
+    Wall force F0 (1 - h/R) (the wall is a particle of radius 0, docs/design.md#model)
     balances the weight rho g R^2 at h = R (1 - rho g R^2/F0), so
     delta = R - h = rho g R^3/F0 and delta/d = rho g R^2/(2 F0).
     """

@@ -258,7 +258,7 @@ def censored_sample(t: dict[str, np.ndarray], sel: np.ndarray, n0: int) -> tuple
 
 def analyse(table: dict[str, np.ndarray], n_boot: int = 500, seed: int = 0, level: float = 0.90,
             n_particles: int | None = None) -> Analysis:
-    """Run every analysis of DESIGN.md §4 on a trial table.
+    """Run every analysis of docs/design.md#analysis on a trial table.
 
     Args:
         table: per-trial columns (module docstring).
