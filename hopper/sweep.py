@@ -52,7 +52,7 @@ like a shard).  ``resume`` continues each checkpointed trial from its latest
 checkpoint (same configuration and device kind only; otherwise it reruns the
 trial from its start), bit for bit what the uninterrupted launch would have done
 (tests/test_engine.py, tests/test_sweep.py).  An 800-particle clog at g = 1e-2
-runs ~1e6 steps: without checkpoints a GPU sitting shorter than the slowest trial
+runs ~1e6 steps: without checkpoints a GPU allocation shorter than the slowest trial
 would never finish a campaign.  Checkpoints are dropped once their trial is archived.
 """
 
