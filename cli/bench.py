@@ -11,7 +11,7 @@ from rich.table import Table
 from hopper.cli.common import console, fail, user_errors
 
 bench_app = typer.Typer(
-    help="Benchmarks: particle-steps per second, speed against accuracy.", no_args_is_help=True, rich_markup_mode=None
+    help="Benchmarks: particle-steps per second, speed against accuracy, the device suite.", no_args_is_help=True, rich_markup_mode=None
 )
 
 
