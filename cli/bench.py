@@ -1,8 +1,9 @@
-"""`hopper bench`: speed, accuracy and stability benchmarks."""
+"""`hopper bench`: speed, accuracy and stability benchmarks, and the device suite."""
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Optional
 
 import typer
 from rich.table import Table
@@ -10,7 +11,7 @@ from rich.table import Table
 from hopper.cli.common import console, fail, user_errors
 
 bench_app = typer.Typer(
-    help="Benchmarks: particle-steps per second, speed against accuracy.", no_args_is_help=True, rich_markup_mode=None
+    help="Benchmarks: particle-steps per second, speed against accuracy, the device suite.", no_args_is_help=True, rich_markup_mode=None
 )
 
 
@@ -240,9 +241,9 @@ def stability(
         return "-" if x is None else f"{x:.3g}"
 
     for r in stab["rows"]:
-        p, l = r["pile"], r["lone"]
+        p, lone = r["pile"], r["lone"]
         table.add_row(f"{r['integrator']} {r['solver']}", f(p["linear_dt"]), f(p["stable_dt"]), f(p["flagged_dt"]),
-                      f(l["linear_dt"]), f(l["stable_dt"]), f(l["flagged_dt"]))  # fmt: skip
+                      f(lone["linear_dt"]), f(lone["stable_dt"]), f(lone["flagged_dt"]))  # fmt: skip
     console.print(table)
     if float32:
         fl = float32_floor()
@@ -255,6 +256,75 @@ def stability(
     out.mkdir(parents=True, exist_ok=True)
     (out / "bench_stability.json").write_text(json.dumps(_json_safe(doc), indent=2))
     console.print(f"wrote {out / 'bench_stability.json'}")
+
+
+@bench_app.command("trials")
+@user_errors
+def trials_(
+    device: str = typer.Option("cpu", "--device", "-d", help="cpu, cuda or cuda:k."),
+    particles: int = typer.Option(800, "--particles", "-n", help="Particles per trial."),
+    w_over_d: str = typer.Option("1.6", "--w-over-d", "-w", help="Comma-separated w/d, one trial each."),
+    repeat: int = typer.Option(1, "--repeat", help="Repeat the w/d list this many times (e.g. 1024 trials of one w/d)."),
+    g: float = typer.Option(1e-2, "--g", "-g", help="Gravity g/F0."),
+    max_steps: Optional[int] = typer.Option(None, "--max-steps", help="Stop the batch after this many steps [at the trials' end]."),
+    chunk_reach: Optional[float] = typer.Option(None, "--chunk-reach", help="hopper.engine.CHUNK_REACH for this run [0.3]."),
+    out: Path = typer.Option(Path("bench"), "--out", "-o", help="Folder for bench_trials.json."),
+) -> None:
+    """Real trials of the paper's scene (lagged RK4, from their initial state): the
+    batch's particle-steps per second, list rebuilds, roll-backs and launched steps."""
+    import json
+
+    from hopper.bench import real_trials
+    from hopper.campaign import git_commit
+
+    try:
+        wds = [float(w) for w in w_over_d.split(",") if w.strip()]
+    except ValueError:
+        raise fail(f"--w-over-d must be a comma-separated list of numbers, got {w_over_d!r}") from None
+    if not wds or repeat < 1 or particles < 2:
+        raise fail("--w-over-d must list a value, --repeat must be >= 1 and --particles >= 2")
+    if max_steps is not None and max_steps < 1:
+        raise fail(f"--max-steps must be positive, got {max_steps}")
+    if chunk_reach is not None and not 0 < chunk_reach <= 2:
+        raise fail(f"--chunk-reach must lie in (0, 2], got {chunk_reach}")
+    row = real_trials(particles, wds * repeat, g, device, max_steps, chunk_reach)
+    row["commit"] = git_commit()
+    outcomes = {o: row["outcomes"].count(o) for o in sorted(set(row["outcomes"]))}
+    console.print(f"{row['device_name']}: {row['trials']} trials x {particles}, reach {row['reach']:g}: "
+                  f"{row['particle_steps_per_s']:.3g} particle-steps/s over {max(row['steps'])} steps, "
+                  f"{row['rebuilds']} rebuilds, {row['rollbacks']} roll-backs, {row['launched_steps']} launched steps; "
+                  f"{', '.join(f'{n} {o}' for o, n in outcomes.items())}", highlight=False, soft_wrap=True)  # fmt: skip
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "bench_trials.json").write_text(json.dumps(row, indent=2))
+    console.print(f"wrote {out / 'bench_trials.json'}")
+
+
+@bench_app.command("suite")
+@user_errors
+def suite(
+    device: str = typer.Option("cuda", "--device", "-d", help="cuda or cuda:k (cpu: a smoke run, CUDA comparisons skipped)."),
+    out: Path = typer.Option(Path("bench/gpu_suite.json"), "--out", "-o",
+                             help="The report (JSON, rewritten after every section); bench_speed.json/.png beside it."),  # fmt: skip
+    size: str = typer.Option("full", "--size", help="full, quick (no N = 80,000 in bench_speed) or tiny (seconds, on the CPU)."),
+    only: str = typer.Option("", "--only", help="Comma-separated sections to run (default: all)."),
+) -> None:
+    """CPU against CUDA (forces, velocities, a short trajectory), determinism and
+    batch invariance on the device, and its speed: bench speed, bench_core, the
+    bandwidth probe, where a step's time goes.  Exits 1 if a section failed."""
+    from hopper.bench import SUITE_SIZES, device_suite
+    from hopper.campaign import git_commit
+
+    if size not in SUITE_SIZES:
+        raise fail(f"unknown --size {size!r}; choose one of: {', '.join(SUITE_SIZES)}")
+    if out.suffix != ".json":
+        raise fail(f"--out must name a .json file, got {str(out)!r}")
+    sections = [s.strip() for s in only.split(",") if s.strip()] or None
+    report = device_suite(device, out, SUITE_SIZES[size], sections, git_commit(),
+                          lambda line: console.print(line, highlight=False, soft_wrap=True, markup=False))  # fmt: skip
+    failed = [name for name, sec in report["sections"].items() if isinstance(sec, dict) and sec.get("ok") is False]
+    console.print(f"wrote {out}")
+    if failed:
+        raise fail(f"section(s) failed: {', '.join(failed)} (tracebacks in {out})", code=1)
 
 
 def register(app: typer.Typer) -> None:
