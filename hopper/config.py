@@ -1,6 +1,6 @@
 """Frozen configuration of a simulation: scene, physics, numerics, protocol; presets.
 
-Units throughout (DESIGN.md §1): F0 = b = c = rho = 1, mean radius <R> = 1, so the
+Units throughout (docs/design.md#model): F0 = b = c = rho = 1, mean radius <R> = 1, so the
 mean diameter d = 2 and time is measured in b<R>/F0.  An isolated particle falls at
 speed g.
 
@@ -25,7 +25,7 @@ class ConfigError(ValueError):
 
 @dataclass(frozen=True)
 class Scene:
-    """Geometry and particle population of one hopper (DESIGN.md §2)."""
+    """Geometry and particle population of one hopper (docs/design.md#scene)."""
 
     n_particles: int = 800
     w_over_d: float = 1.6
@@ -52,7 +52,7 @@ class Scene:
 
 @dataclass(frozen=True)
 class Physics:
-    """Force law constants (DESIGN.md §1)."""
+    """Force law constants (docs/design.md#model)."""
 
     g: float = 1e-2
     """Gravity g/F0 (gravity force rho g R_i^2)."""
@@ -79,7 +79,7 @@ class Physics:
 
 @dataclass(frozen=True)
 class Numerics:
-    """How the equations are integrated (DESIGN.md §6)."""
+    """How the equations are integrated (docs/design.md#numerics)."""
 
     dt: float = 0.1
     integrator: str = "rk4"
@@ -105,7 +105,7 @@ class Numerics:
 
 @dataclass(frozen=True)
 class Protocol:
-    """Fill, settle, open, and end criteria (DESIGN.md §2)."""
+    """Fill, settle, open, and end criteria (docs/design.md#protocol)."""
 
     floor_y: float = 0.5
     """Temporary floor holding the pile while it settles."""

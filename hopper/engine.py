@@ -1,4 +1,4 @@
-"""The batch engine: the state of many trials and the step loop (DESIGN.md §9).
+"""The batch engine: the state of many trials and the step loop (docs/design.md#devices-and-batching).
 
 State layout: a batch of T trials with N particles each is one set of arrays over
 P = T N particle slots; trial k owns slots [k N, (k + 1) N).  A single trial is a
@@ -54,13 +54,10 @@ CHUNK_REACH = float(os.environ.get("HOPPER_CHUNK_REACH", "0.3"))
 this fraction of the skin in it: a list goes stale at skin/2, and a stale chunk
 is rolled back and redone 4x shorter.  Results never depend on it (sums run over
 sorted lists; a stale chunk is redone), only speed: fewer rebuilds against more
-roll-backs.  0.3 since session 35: on an H100 at 1024 x 800 (lagged RK4, dense
-pile, with ALTERNATE_SWEEPS and i // N stage kernels) 0.2 ran 1.80-1.98e9
-particle-steps/s, 0.3 and 0.4 2.03-2.08e9, 0.5 1.94e9 and 0.6 1.5e9 (roll-backs);
-0.3 keeps a margin below that cliff.  In real trials (scripts/reach_counts.py: 8
-trials of 100 particles, g = 1e-2) 0.3 took a third fewer rebuilds than 0.2 for
-138 redone steps in 535,000 (BENCHMARKS.md, thirty-fifth session).  The
-environment's HOPPER_CHUNK_REACH sets it (A/B runs)."""
+roll-backs.  0.3 is the fastest value measured on an H100 with a margin below the
+roll-back cliff (BENCHMARKS.md, "Optimisations tried"; `hopper bench trials`
+counts rebuilds and roll-backs in real trials).  The environment's
+HOPPER_CHUNK_REACH sets it."""
 
 ALTERNATE_SWEEPS = os.environ.get("HOPPER_ALTERNATE_SWEEPS", "1") == "1"
 """Whether the lagged solver's RK stages walk the particles in alternating
@@ -69,10 +66,9 @@ begins with the particles whose data the stage before touched last, which may
 still sit in the GPU's L2 cache (a stage streams ~150 MB at 1024 x 800, the L2
 holds 50 MB).  Each particle's arithmetic is the same either way, so results are
 bit-identical (tests/test_engine.py); only the order in which threads take
-particles changes.  On by default since session 35: on an H100 at 1024 x 800 it
-took the lagged RK4 bench from a mean of 1.78e9 to 1.89e9 particle-steps/s, and
-with the i // N stage kernels from 1.86e9 to 1.93e9 (BENCHMARKS.md, thirty-fifth
-session).  HOPPER_ALTERNATE_SWEEPS=0 turns it off (A/B runs)."""
+particles changes (measured gain: BENCHMARKS.md, "Optimisations tried").
+HOPPER_ALTERNATE_SWEEPS=0 turns it off."""
+
 
 @dataclass(frozen=True)
 class TrialSpec:
@@ -611,7 +607,7 @@ class Simulation:
     def step(self) -> None:
         """Advance every running trial by one step of dt."""
         st, S = self.state, self.scalar
-        num, pr = self.config.numerics, self.config.protocol
+        num = self.config.numerics
         last = self.tableau.stages - 1
         end = self._step_end()
         if self.listed_pairs:

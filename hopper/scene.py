@@ -1,4 +1,4 @@
-"""Hopper geometry, particle radii and initial placement (DESIGN.md §2), in NumPy.
+"""Hopper geometry, particle radii and initial placement (docs/design.md#scene), in NumPy.
 
 Coordinates: the exit is the segment [-w/2, w/2] on y = 0, gravity points to -y.
 The left slanted wall rises from the exit corner (-w/2, 0) at `wall_angle_deg` from
@@ -87,7 +87,7 @@ class HopperGeometry:
 
 def draw_radii(n: int, polydispersity: float, clip_sigma: float, rng: np.random.Generator) -> np.ndarray:
     """Radii [<R>], shape (n,), float64: Gaussian, sd = polydispersity, clipped at
-    +-clip_sigma sd, then rescaled so that the sample mean is exactly 1 (DESIGN.md §2)."""
+    +-clip_sigma sd, then rescaled so that the sample mean is exactly 1 (docs/design.md#scene)."""
     r = 1.0 + polydispersity * rng.standard_normal(n)
     r = np.clip(r, 1.0 - clip_sigma * polydispersity, 1.0 + clip_sigma * polydispersity)
     return r / r.mean()

@@ -1,4 +1,4 @@
-"""Force laws of the overdamped Durian bubble model, as Warp functions (DESIGN.md §1).
+"""Force laws of the overdamped Durian bubble model, as Warp functions (docs/design.md#model).
 
 Every formula lives here once; the kernels in `solve.py` call these functions.
 All functions are built per precision by :func:`force_functions` (float64 or

@@ -1,8 +1,9 @@
 """End-of-step bookkeeping: commit the step, exits, removal, per-trial reductions
 and the per-trial state machine (settle -> flow -> clogged / drained / timeout).
 
-All per-trial reductions are maxima or integer counts taken with atomics: both are
-exact and order independent, so they repeat bit for bit run to run.
+All per-trial reductions are maxima or integer counts, taken by one tile block per
+trial (reduce_trials): both are exact in any order, so they repeat bit for bit run
+to run.
 """
 
 
@@ -22,10 +23,9 @@ LAST_STAGE_LAUNCH_BOUNDS = (128, 7)
 """CUDA __launch_bounds__ of lagged_last_stage (threads per block, min blocks per
 SM), or None for the compiler's choice.  Uncapped it takes 91 registers a thread for
 float64 on sm_90 (2 blocks of 256 per SM); (128, 7) caps it at 72, 896 threads an SM,
-so a 1024 x 800 launch is 6.93 waves (7) instead of 9 at (256, 3)'s 80 registers:
-with the stage at (128, 9), 1.69e9 against 1.60e9 particle-steps/s at 1024 x 800 on
-an H200 (session 23; (256, 3) had given 1.47e9 against 1.42e9 uncapped on the H100,
-session 7; BENCHMARKS.md).  Speed only, never the arithmetic."""
+so a 1024 x 800 launch is 6.93 waves (7) instead of 9 at (256, 3)'s 80 registers
+(measured gain: BENCHMARKS.md, "Optimisations tried").  Speed only, never the
+arithmetic."""
 
 # Trial status codes (trial_status array).
 SETTLING = 0
@@ -191,7 +191,7 @@ def integrate_kernels(scalar):
             wp.atomic_max(e.trial_unstable, t, BLOW_UP)
         # The per-trial count and maxima of these are taken by reduce_trials (a
         # tile reduction per trial), not by atomics here: 800 particles of a trial
-        # hitting one counter every step serialise (BENCHMARKS.md, 2026-12-15).
+        # hitting one counter every step serialise (BENCHMARKS.md, "Optimisations tried").
         # A particle that has left writes zeros, which it then keeps once dead.
         in_hopper = scalar(0.0)
         metric = scalar(0.0)
@@ -371,7 +371,7 @@ def integrate_kernels(scalar):
     def update_trial(t: int, u: TrialUpdate):
         """Trial t after a step: count it, then settle -> flow (floor removed) once
         max |v_y| < settle_speed, flow -> drained / clogged (max metric < clog_speed)
-        / timeout, or unstable (DESIGN.md §3).  The settle, drain and clog tests run
+        / timeout, or unstable (docs/design.md#outcomes).  The settle, drain and clog tests run
         only at steps whose trial_check is set when check_every > 0.  Then the
         schedules of the step to come (check_every, the 2017 contact list)."""
         status = u.trial_status[t]

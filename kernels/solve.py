@@ -1,4 +1,4 @@
-"""The velocity solve of the overdamped model, per RK stage (DESIGN.md §1).
+"""The velocity solve of the overdamped model, per RK stage (docs/design.md#model).
 
 Force balance on every particle i,
 
@@ -38,11 +38,9 @@ STAGE_LAUNCH_BOUNDS = (128, 9)
 blocks per SM), or None to let the compiler choose.  (128, 9) caps it at 56
 registers a thread for float64 on sm_90: 1,152 threads an SM, so a 1024 x 800
 launch is 5.39 waves (6) instead of 6.06 (7) at (256, 4)'s 64 registers, and a wave
-begun is a wave paid for in this latency-bound kernel.  (256, 4) had given 1.55e9
-against 1.40e9 uncapped (72 registers) on the H100 (session 7); (128, 9) with the
-last stage at (128, 7) gave 1.69e9 against 1.60e9 on an H200 (session 23;
-BENCHMARKS.md).  A register cap changes only speed, never the arithmetic.  Launches
-use the bounds' threads a block (:func:`launch_block_dim`)."""
+begun is a wave paid for in this latency-bound kernel (measured gain:
+BENCHMARKS.md, "Optimisations tried").  A register cap changes only speed, never
+the arithmetic.  Launches use the bounds' threads a block (:func:`launch_block_dim`)."""
 
 
 def launch_block_dim(bounds: tuple[int, int] | None) -> int:
