@@ -243,8 +243,10 @@ def validate(cfg: SimConfig) -> SimConfig:
         raise ConfigError(f"clip_sigma must lie in (0, 5], got {s.clip_sigma!r}")
     if s.polydispersity * s.clip_sigma >= 0.9:
         raise ConfigError("polydispersity * clip_sigma must stay below 0.9 (radii must be positive)")
-    for name in ("g", "F0", "b", "c", "rho"):
+    for name in ("g", "F0", "c", "rho"):
         _finite_positive(name, getattr(p, name))
+    if not (math.isfinite(p.b) and p.b >= 0):  # b = 0: drag only; C + bL = C (c R^2 > 0) stays SPD
+        raise ConfigError(f"b must be a non-negative number, got {p.b!r}")
     if p.wall_law not in WALL_LAWS:
         raise ConfigError(f"unknown wall law {p.wall_law!r}; choose one of: {', '.join(WALL_LAWS)}")
     if not (1.0 <= p.coupling_range <= 1.5):
