@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 from rich.table import Table
 
-from hopper.cli.common import console, fail, user_errors
+from hopper.cli.common import command_line, console, fail, user_errors
 
 bench_app = typer.Typer(
     help="Benchmarks: particle-steps per second, speed against accuracy.", no_args_is_help=True, rich_markup_mode=None
@@ -255,6 +255,73 @@ def stability(
     out.mkdir(parents=True, exist_ok=True)
     (out / "bench_stability.json").write_text(json.dumps(_json_safe(doc), indent=2))
     console.print(f"wrote {out / 'bench_stability.json'}")
+
+
+@bench_app.command("peers")
+@user_errors
+def peers(
+    particles: int = typer.Option(800, "--particles", "-n", help="Disks in the pile."),
+    steps: int = typer.Option(400, "--steps", help="Timed steps per engine and repeat."),
+    repeat: int = typer.Option(5, "--repeat", help="Interleaved repeats of the timing."),
+    dt: float = typer.Option(0.05, "--dt", help="Time step of the timing runs [b<R>/F0]."),
+    t_end: float = typer.Option(20.0, "--time", help="Simulated time of the accuracy runs."),
+    dts: str = typer.Option("0.4,0.2,0.1,0.05,0.025,0.0125", "--dts", help="Comma-separated dt of the accuracy runs."),
+    reference_dt: float = typer.Option(0.003125, "--reference-dt", help="dt of the reference (hopper RK4)."),
+    json_out: Path = typer.Option(None, "--json", help="Write the report here (JSON)."),
+    png_out: Path = typer.Option(None, "--png", help="Write the chart here (PNG)."),
+) -> None:
+    """hopper beside jax-md and LAMMPS (pip install -e '.[peers]') on the same pile, on the
+    CPU, drag-only model (b = 0): force evaluations per particle per second, and the
+    error each reaches against a converged reference at several dt."""
+    import math
+
+    from hopper.bench_peers import missing_line, missing_peers, peers_suite, write_peers_report
+    from hopper.campaign import git_commit
+
+    try:
+        dt_list = [float(v) for v in dts.split(",") if v.strip()]
+    except ValueError:
+        raise fail(f"--dts must be a comma-separated list of numbers, got {dts!r}") from None
+    if particles < 2 or steps < 1 or repeat < 1:
+        raise fail("--particles must be >= 2, --steps and --repeat >= 1")
+    for name, value in [("--dt", dt), ("--time", t_end), ("--reference-dt", reference_dt)] + [("--dts", v) for v in dt_list]:
+        if not (math.isfinite(value) and value > 0):
+            raise fail(f"{name} must be positive, got {value:g}")
+    if not dt_list:
+        raise fail("--dts must list at least one dt")
+    for v in dt_list + [reference_dt, 2 * reference_dt]:
+        if abs(t_end / v - round(t_end / v)) > 1e-9 * t_end / v:
+            raise fail(f"--time {t_end:g} is not a whole number of steps of dt = {v:g}")
+    missing = missing_peers()
+    if missing:
+        console.print(missing_line(missing), markup=False, highlight=False, soft_wrap=True)
+    report = peers_suite(particles, steps, repeat, dt, t_end, tuple(dt_list), reference_dt,
+                         progress=lambda line: console.print(line, highlight=False))  # fmt: skip
+    report["commit"] = git_commit()
+    report["command"] = command_line()
+    versions = {r["engine"]: r["version"] for r in report["throughput"]}
+    console.print("versions: " + ", ".join(f"{k} {v}" for k, v in versions.items()), highlight=False, soft_wrap=True)
+    table = Table(title=f"force evaluations per particle per second (N={particles}, dt={dt:g}, {steps} steps x {repeat})")
+    for col in ("engine", "method", "median", "min", "max", "per CPU s"):
+        table.add_column(col, justify="right")
+    for r in report["throughput"]:
+        table.add_row(r["engine"], r["method"], f"{r['median']:.3g}", f"{r['min']:.3g}", f"{r['max']:.3g}",
+                      f"{r['median_per_cpu_s']:.3g}")  # fmt: skip
+    console.print(table)
+    acc = report["accuracy"]
+    ref = acc["reference"]
+    table = Table(title=f"max |x - x_ref| at t = {t_end:g}; x_ref: hopper RK4 dt = {ref['dt']:g} (own error ~{ref['error_estimate']:.1e})")
+    for col in ("engine", "method", "dt", "evals", "error", "wall s", "to hopper euler"):
+        table.add_column(col, justify="right")
+    for r in acc["rows"]:
+        err = f"{r['error']:.2e}" if r["error"] is not None else "unstable"
+        same = f"{r['distance_to_hopper_euler']:.1e}" if "distance_to_hopper_euler" in r else ""
+        table.add_row(r["engine"], r["method"], f"{r['dt']:g}", str(r["evals_per_particle"]), err, f"{r['wall_s']:.3f}", same)
+    console.print(table)
+    write_peers_report(report, json_out, png_out)
+    for path in (json_out, png_out):
+        if path is not None:
+            console.print(f"wrote {path}")
 
 
 def register(app: typer.Typer) -> None:
