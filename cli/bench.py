@@ -302,10 +302,10 @@ def peers(
     versions = {r["engine"]: r["version"] for r in report["throughput"]}
     console.print("versions: " + ", ".join(f"{k} {v}" for k, v in versions.items()), highlight=False, soft_wrap=True)
     table = Table(title=f"force evaluations per particle per second (N={particles}, dt={dt:g}, {steps} steps x {repeat})")
-    for col in ("engine", "method", "median", "min", "max", "per CPU s"):
+    for col in ("pile", "engine", "method", "median", "min", "max", "per CPU s"):
         table.add_column(col, justify="right")
     for r in report["throughput"]:
-        table.add_row(r["engine"], r["method"], f"{r['median']:.3g}", f"{r['min']:.3g}", f"{r['max']:.3g}",
+        table.add_row(r["window"], r["engine"], r["method"], f"{r['median']:.3g}", f"{r['min']:.3g}", f"{r['max']:.3g}",
                       f"{r['median_per_cpu_s']:.3g}")  # fmt: skip
     console.print(table)
     acc = report["accuracy"]

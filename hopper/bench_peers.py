@@ -257,20 +257,18 @@ class JaxMDEngine:
             return jax.lax.fori_loop(0, steps, body, (state, nbrs))
 
         self._loop = jax.jit(loop)
+        self._lists: dict = {}
         self.start(pile.positions)
 
     def start(self, positions: np.ndarray) -> None:
-        """The state at `positions`.  The pile's lists are allocated once and reused:
-        a list allocated anew carries new static fields, which would make the jitted
-        loop compile again (seconds) at every start."""
+        """The state at `positions`.  Lists are allocated once per starting state and
+        reused: a list allocated anew carries new static fields, which would make the
+        jitted loop compile again (seconds) at every start."""
         R = self.jnp.asarray(positions + self.offset)
-        at_pile = np.array_equal(positions, self.pile.positions)
-        if at_pile and hasattr(self, "_pile_lists"):
-            self.nbrs = self._pile_lists
-        else:
-            self.nbrs = self.neighbor_fn.allocate(R)
-            if at_pile:
-                self._pile_lists = self.nbrs
+        key = hash(np.ascontiguousarray(positions).tobytes())
+        if key not in self._lists:
+            self._lists[key] = self.neighbor_fn.allocate(R)
+        self.nbrs = self._lists[key]
         self.state = self._init(R)
 
     def set_dt(self, dt: float) -> None:
@@ -452,32 +450,35 @@ def force_check(pile: Pile, engines: dict) -> dict[str, float]:
 
 
 def throughput(pile: Pile, engines: dict, dt: float, steps: int, repeat: int, warmup: int = 10,
-               progress: Callable[[str], None] | None = None) -> list[dict]:  # fmt: skip
+               progress: Callable[[str], None] | None = None, start: np.ndarray | None = None,
+               window: str = "dense") -> list[dict]:  # fmt: skip
     """Force evaluations per particle per second of every engine, `repeat` times,
     the engines interleaved within each repeat (same process, same machine state).
-    Each timed run starts from the pile and a `warmup` of untimed steps (graph
-    capture, the first list build), then times `steps` steps."""
+    Each timed run starts from `start` (default: the pile) and a `warmup` of
+    untimed steps (graph capture, the first list build), then times `steps` steps."""
+    start = pile.positions if start is None else start
     walls: dict = {key: [] for key in engines}
     cpus: dict = {key: [] for key in engines}
     for engine in engines.values():
         engine.set_dt(dt)
     for r in range(repeat):
         for key, engine in engines.items():
-            engine.start(pile.positions)
+            engine.start(start)
             engine.advance(warmup)
             t0, c0 = time.perf_counter(), time.process_time()
             engine.advance(steps)
             walls[key].append(time.perf_counter() - t0)
             cpus[key].append(time.process_time() - c0)
         if progress is not None:
-            progress(f"repeat {r + 1}/{repeat} done")
+            progress(f"{window} pile: repeat {r + 1}/{repeat} done")
     rows = []
     for (name, method), wall in walls.items():
         stages = STAGES.get(method, 1)
         evals = pile.n * steps * stages
         rates = [evals / w for w in wall]
         rows.append({
-            "engine": name, "method": method, "version": engines[(name, method)].version, "dt": dt, "steps": steps,
+            "engine": name, "method": method, "window": window, "version": engines[(name, method)].version, "dt": dt,
+            "steps": steps,
             "stages": stages, "wall_s": wall, "cpu_s": cpus[(name, method)], "evals_per_particle_per_s": rates,
             "median": float(np.median(rates)), "min": float(min(rates)), "max": float(max(rates)),
             # every engine runs one thread: its process CPU time is the time it had a core
@@ -535,7 +536,7 @@ def accuracy(pile: Pile, engines: dict, dts: list[float], t_end: float, referenc
             row["distance_to_hopper_euler"] = float(np.abs(x - hopper_euler[row["dt"]]).max())
     for engine in engines.values():
         engine.set_dt(dts[0])
-    return {"t_end": t_end, "reference": reference, "rows": [row for row, _ in rows]}
+    return {"t_end": t_end, "reference": reference, "rows": [row for row, _ in rows], "x_ref": x_ref}
 
 
 def peers_suite(n_particles: int = 800, steps: int = 400, repeat: int = 5, dt: float = 0.05, t_end: float = 20.0,
@@ -555,8 +556,12 @@ def peers_suite(n_particles: int = 800, steps: int = 400, repeat: int = 5, dt: f
         say(f"{name} {method}: set up in {time.perf_counter() - t0:.1f} s")
     checked = force_check(pile, engines)
     say("forces against the brute-force reference: " + ", ".join(f"{k} {v:.1e}" for k, v in checked.items()))
-    rows = throughput(pile, engines, dt, steps, repeat, progress=say)
     acc = accuracy(pile, engines, list(dts), t_end, reference_dt, progress=say)
+    relaxed = acc.pop("x_ref")
+    # timed twice: from the compressed pile (fast relaxation, lists rebuilt often) and
+    # from the pile relaxed for t_end (particles creep, as in most of a hopper trial)
+    rows = throughput(pile, engines, dt, steps, repeat, progress=say)
+    rows += throughput(pile, engines, dt, steps, repeat, progress=say, start=relaxed, window="relaxed")
     return {
         "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "machine": _machine(),
@@ -589,14 +594,22 @@ def write_peers_report(report: dict, json_path: Path | None, png_path: Path | No
 
     colors = {"hopper": "tab:blue", "jax-md": "tab:orange", "lammps": "tab:green"}
     markers = {"euler": "o", "heun": "s", "rk4": "D", "brownian": "v"}
-    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11, 4.2))
+    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11, 5.0))
     rows = report["throughput"]
-    labels = [_label(r["engine"], r["method"]) for r in rows]
-    med = np.array([r["median"] for r in rows])
-    err = np.array([[r["median"] - r["min"] for r in rows], [r["max"] - r["median"] for r in rows]])
-    ax0.barh(labels, med, xerr=err, color=[colors[r["engine"]] for r in rows], capsize=3, label="per wall second (min-max)")
-    ax0.plot([r["median_per_cpu_s"] for r in rows], labels, "kx", label="per CPU second of the process")
-    ax0.legend(fontsize=7, loc="lower right")
+    keys = list(dict.fromkeys((r["engine"], r["method"]) for r in rows))
+    windows = list(dict.fromkeys(r["window"] for r in rows))
+    height = 0.8 / len(windows)
+    for w, window in enumerate(windows):
+        sel = {(r["engine"], r["method"]): r for r in rows if r["window"] == window}
+        ys = np.arange(len(keys)) + (w - (len(windows) - 1) / 2) * height
+        med = np.array([sel[k]["median"] for k in keys])
+        err = np.array([[sel[k]["median"] - sel[k]["min"] for k in keys], [sel[k]["max"] - sel[k]["median"] for k in keys]])
+        ax0.barh(ys, med, height=height * 0.9, xerr=err, color=[colors[k[0]] for k in keys], capsize=2,
+                 alpha=1.0 if w == 0 else 0.55, label=f"{window} pile, per wall second (min-max)")  # fmt: skip
+        ax0.plot([sel[k]["median_per_cpu_s"] for k in keys], ys, "kx" if w == 0 else "k+",
+                 label=f"{window} pile, per CPU second")  # fmt: skip
+    ax0.set_yticks(np.arange(len(keys)), [_label(*k) for k in keys])
+    ax0.legend(fontsize=6, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2)
     ax0.set_xscale("log")
     ax0.invert_yaxis()
     ax0.set_xlabel("force evaluations per particle per second")

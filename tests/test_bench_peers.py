@@ -118,7 +118,7 @@ def test_without_peers_the_command_times_hopper_alone(tmp_path, monkeypatch):
     lines = [line for line in r.output.splitlines() if "not installed" in line]
     assert lines == ["peers not installed: jax-md, lammps (pip install -e '.[peers]'); timing hopper alone"]
     report = json.loads(out.read_text())
-    assert {row["engine"] for row in report["throughput"]} == {"hopper"}
+    assert {(row["engine"], row["window"]) for row in report["throughput"]} == {("hopper", "dense"), ("hopper", "relaxed")}
     for row in report["throughput"]:
         evals = 30 * 20 * row["stages"]
         np.testing.assert_allclose(row["evals_per_particle_per_s"], [evals / w for w in row["wall_s"]])
