@@ -450,39 +450,43 @@ def force_check(pile: Pile, engines: dict) -> dict[str, float]:
 
 
 def throughput(pile: Pile, engines: dict, dt: float, steps: int, repeat: int, warmup: int = 10,
-               progress: Callable[[str], None] | None = None, start: np.ndarray | None = None,
-               window: str = "dense") -> list[dict]:  # fmt: skip
-    """Force evaluations per particle per second of every engine, `repeat` times,
-    the engines interleaved within each repeat (same process, same machine state).
-    Each timed run starts from `start` (default: the pile) and a `warmup` of
-    untimed steps (graph capture, the first list build), then times `steps` steps."""
-    start = pile.positions if start is None else start
-    walls: dict = {key: [] for key in engines}
-    cpus: dict = {key: [] for key in engines}
+               progress: Callable[[str], None] | None = None,
+               starts: dict[str, np.ndarray] | None = None) -> list[dict]:  # fmt: skip
+    """Force evaluations per particle per second of every engine from every starting
+    state of `starts` ({window name: positions (N, 2)}; default: the pile, 'dense'),
+    `repeat` times, all engines and windows interleaved within each repeat (same
+    process, same machine state).  Each timed run starts from its state and a
+    `warmup` of untimed steps (graph capture, the first list build), then times
+    `steps` steps."""
+    starts = {"dense": pile.positions} if starts is None else starts
+    runs = [(window, key) for window in starts for key in engines]
+    walls: dict = {run: [] for run in runs}
+    cpus: dict = {run: [] for run in runs}
     for engine in engines.values():
         engine.set_dt(dt)
     for r in range(repeat):
-        for key, engine in engines.items():
-            engine.start(start)
+        for window, key in runs:
+            engine = engines[key]
+            engine.start(starts[window])
             engine.advance(warmup)
             t0, c0 = time.perf_counter(), time.process_time()
             engine.advance(steps)
-            walls[key].append(time.perf_counter() - t0)
-            cpus[key].append(time.process_time() - c0)
+            walls[(window, key)].append(time.perf_counter() - t0)
+            cpus[(window, key)].append(time.process_time() - c0)
         if progress is not None:
-            progress(f"{window} pile: repeat {r + 1}/{repeat} done")
+            progress(f"timing: repeat {r + 1}/{repeat} done")
     rows = []
-    for (name, method), wall in walls.items():
+    for window, (name, method) in runs:
         stages = STAGES.get(method, 1)
         evals = pile.n * steps * stages
+        wall, cpu = walls[(window, (name, method))], cpus[(window, (name, method))]
         rates = [evals / w for w in wall]
         rows.append({
             "engine": name, "method": method, "window": window, "version": engines[(name, method)].version, "dt": dt,
-            "steps": steps,
-            "stages": stages, "wall_s": wall, "cpu_s": cpus[(name, method)], "evals_per_particle_per_s": rates,
+            "steps": steps, "stages": stages, "wall_s": wall, "cpu_s": cpu, "evals_per_particle_per_s": rates,
             "median": float(np.median(rates)), "min": float(min(rates)), "max": float(max(rates)),
             # every engine runs one thread: its process CPU time is the time it had a core
-            "median_per_cpu_s": float(np.median([evals / c for c in cpus[(name, method)]])),
+            "median_per_cpu_s": float(np.median([evals / c for c in cpu])),
         })  # fmt: skip
     return rows
 
@@ -560,8 +564,7 @@ def peers_suite(n_particles: int = 800, steps: int = 400, repeat: int = 5, dt: f
     relaxed = acc.pop("x_ref")
     # timed twice: from the compressed pile (fast relaxation, lists rebuilt often) and
     # from the pile relaxed for t_end (particles creep, as in most of a hopper trial)
-    rows = throughput(pile, engines, dt, steps, repeat, progress=say)
-    rows += throughput(pile, engines, dt, steps, repeat, progress=say, start=relaxed, window="relaxed")
+    rows = throughput(pile, engines, dt, steps, repeat, progress=say, starts={"dense": pile.positions, "relaxed": relaxed})
     return {
         "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "machine": _machine(),
@@ -618,8 +621,8 @@ def write_peers_report(report: dict, json_path: Path | None, png_path: Path | No
     ax0.grid(True, axis="x", which="both", alpha=0.3)
     acc = report["accuracy"]
     for key in dict.fromkeys((r["engine"], r["method"]) for r in acc["rows"]):
-        pts = sorted((r["wall_s"], r["error"], r["dt"]) for r in acc["rows"]
-                     if (r["engine"], r["method"]) == key and r["error"] is not None)  # fmt: skip
+        pts = sorted(((r["wall_s"], r["error"], r["dt"]) for r in acc["rows"]
+                      if (r["engine"], r["method"]) == key and r["error"] is not None), key=lambda p: -p[2])  # fmt: skip
         if pts:
             ax1.plot([p[0] for p in pts], [p[1] for p in pts], marker=markers.get(key[1], "o"), color=colors[key[0]],
                      linestyle="-" if key[0] == "hopper" else "--", label=_label(*key), alpha=0.85)  # fmt: skip
@@ -632,7 +635,7 @@ def write_peers_report(report: dict, json_path: Path | None, png_path: Path | No
     all_dt = [r["dt"] for r in acc["rows"]]
     ax1.set_title(f"error against cost (dt from {max(all_dt):g} to {min(all_dt):g})", fontsize=9)
     ax1.grid(True, which="both", alpha=0.3)
-    ax1.legend(fontsize=7)
+    ax1.legend(fontsize=7, loc="lower left")
     commit = report.get("commit", "")[:8]
     fig.suptitle(f"hopper bench peers: {report['machine']['cpu']} (shared), one thread each, drag-only model (b = 0)"
                  f" ({report['date'][:10]}, {commit})", fontsize=9)  # fmt: skip
