@@ -635,7 +635,7 @@ def write_peers_report(report: dict, json_path: Path | None, png_path: Path | No
     all_dt = [r["dt"] for r in acc["rows"]]
     ax1.set_title(f"error against cost (dt from {max(all_dt):g} to {min(all_dt):g})", fontsize=9)
     ax1.grid(True, which="both", alpha=0.3)
-    ax1.legend(fontsize=7, loc="lower left")
+    ax1.legend(fontsize=7, loc="center right")
     commit = report.get("commit", "")[:8]
     fig.suptitle(f"hopper bench peers: {report['machine']['cpu']} (shared), one thread each, drag-only model (b = 0)"
                  f" ({report['date'][:10]}, {commit})", fontsize=9)  # fmt: skip
