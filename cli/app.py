@@ -28,14 +28,17 @@ for _name in COMMAND_MODULES:
 
 
 def main() -> None:
-    """Console entry point: known errors become one line and a non-zero exit."""
+    """Console entry point: known errors and OSErrors become one line and a non-zero exit."""
     from hopper.archive import ArchiveError
     from hopper.config import ConfigError
+    from hopper.outputs import os_error_text
 
     try:
         app()
     except (UserError, ConfigError, ArchiveError) as exc:
         raise SystemExit(fail(str(exc)).exit_code)
+    except OSError as exc:
+        raise SystemExit(fail(os_error_text(exc)).exit_code)
 
 
 if __name__ == "__main__":

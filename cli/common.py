@@ -29,18 +29,22 @@ def command_line() -> str:
 
 
 def user_errors(command):
-    """Decorate a command so that known errors end it with one line and exit 2."""
+    """Decorate a command so that known errors, and any OSError, end it with one
+    line and exit 2."""
     import functools
 
     @functools.wraps(command)
     def wrapper(*args, **kwargs):
         from hopper.archive import ArchiveError
         from hopper.config import ConfigError
+        from hopper.outputs import os_error_text
 
         try:
             return command(*args, **kwargs)
         except (UserError, ConfigError, ArchiveError) as exc:
             raise fail(str(exc)) from None
+        except OSError as exc:  # a full disk, a folder gone mid-run, ...
+            raise fail(os_error_text(exc)) from None
 
     return wrapper
 

@@ -10,6 +10,7 @@ import typer
 
 from hopper.archive import ArchiveError, Campaign, open_archive
 from hopper.cli.common import UserError, console, fail
+from hopper.outputs import check_output_file
 from hopper.outcomes import CLOGGED
 from hopper.scene import HopperGeometry
 
@@ -32,11 +33,16 @@ def show(
     """Draw the hopper walls and the particles at the end of a trial, the clogging
     arch highlighted and contact forces as lines whose width follows the force;
     writes a PNG and a PDF."""
+    from hopper.config import ConfigError
+    from hopper.outputs import os_error_text
+
     try:
         campaign = open_archive(file)
         written = show_trial(campaign, trial, out, movie, forces)
-    except (ArchiveError, UserError) as exc:
+    except (ArchiveError, ConfigError, UserError) as exc:
         raise fail(str(exc)) from None
+    except OSError as exc:
+        raise fail(os_error_text(exc)) from None
     console.print("wrote " + " and ".join(str(p) for p in written), highlight=False)
 
 
@@ -44,7 +50,7 @@ def show_trial(campaign: Campaign, k: int, out: Path | None, movie: bool = False
     """Render trial k of a loaded campaign; return the files written.
 
     Raises UserError for a trial index out of range, or for --movie on a trial
-    without frames.  When the archive stores no arch for a clogged trial (an
+    without frames; OutputPathError for an output that cannot be written.  When the archive stores no arch for a clogged trial (an
     archive written before arches were stored), the arch is found anew from the
     final state.
     """
@@ -77,6 +83,7 @@ def show_trial(campaign: Campaign, k: int, out: Path | None, movie: bool = False
         f"seed {int(campaign.trials['seed'][k])}, {len(ids)} particles left, arch size {len(arch)}{note}"
     )
     target = out if out is not None else Path(f"{Path(campaign.path).stem}_trial{k}.png")
+    check_output_file(target, "--out")
     return list(save_trial_picture(target, geometry, positions, radii, arch, title, forces, cfg.physics.wall_law))
 
 
@@ -106,6 +113,7 @@ def show_movie(campaign: Campaign, k: int, out: Path | None) -> Path:
         f"seed {int(campaign.trials['seed'][k])}"
     )
     target = out if out is not None else Path(f"{Path(campaign.path).stem}_trial{k}.gif")
+    check_output_file(target, "--out")
     try:
         return render_movie(
             positions, campaign.frame_radii(k), HopperGeometry.from_scene(cfg.scene), target, labels=labels, title=title

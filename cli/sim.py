@@ -103,6 +103,7 @@ def sim(
     from hopper.archive import append_trials, open_archive
     from hopper.campaign import next_seeds, provenance, run_campaign
     from hopper.engine import TrialSpec
+    from hopper.outputs import check_output_file
 
     if trials < 1:
         raise fail(f"--trials must be a positive integer, got {trials}")
@@ -114,8 +115,7 @@ def sim(
         raise fail(f"--save-every must be a positive number of steps, got {save_every}")
     if out.suffix not in (".h5", ".hdf5"):
         raise fail(f"--out must end in .h5 or .hdf5, got {out}")
-    if not out.parent.exists():
-        raise fail(f"the folder of --out does not exist: {out.parent}")
+    check_output_file(out, "--out")  # before any trial runs
     cfg = build_config(preset_name, particles, w_over_d, g, dt, solver, integrator, precision, tol, max_time, half_width, wall_angle)
     from hopper.engine import explicit_dt_limit
 

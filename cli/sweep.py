@@ -107,7 +107,7 @@ def sweep(
     shard_dir: Optional[Path] = typer.Option(None, "--shard-dir", help="Where workers write shards (default beside the archive); must be shared by the client and every worker."),
 ) -> None:
     """Sweep a grid of w/d x g (and other axes) with TRIALS trials per point; crash-safe and resumable."""
-    from hopper.sweep import plan_campaigns, run_sweep, survey
+    from hopper.sweep import check_outputs, plan_campaigns, run_sweep, survey
 
     if trials is not None and trials < 1:
         raise fail(f"--trials must be a positive integer, got {trials}")
@@ -130,7 +130,7 @@ def sweep(
     n_workers = workers or os.cpu_count() or 1
 
     if dry_run:
-        plan_campaigns(spec)
+        check_outputs(plan_campaigns(spec), shard_dir)
         console.print(_plan_table(spec, survey(spec, shard_dir)))
         return
 

@@ -615,7 +615,9 @@ def append_trials(
             _fsync(tmp)
             os.replace(tmp, path)
         except BaseException as exc:
-            with contextlib.suppress(FileNotFoundError):
+            # the clean-up must not replace the error: where tmp could not be
+            # created (its folder is a file, or gone) removing it fails too
+            with contextlib.suppress(OSError):
                 os.remove(tmp)
             if isinstance(exc, OSError):
                 raise ArchiveError(f"could not write archive {path}: {_one_line(exc)}") from exc

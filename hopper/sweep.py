@@ -1118,6 +1118,18 @@ def _check_resumable(plan: CampaignPlan, spec: SweepSpec, resume: bool, shards: 
         break
 
 
+def check_outputs(plans: Sequence[CampaignPlan], shard_root: str | os.PathLike | None = None) -> None:
+    """Refuse, before anything runs, archives and shard folders that cannot be
+    written (:mod:`hopper.outputs`): a missing folder, a file or /proc where a
+    folder should be, a folder where the archive should be."""
+    from hopper.outputs import check_output_file, check_output_folder
+
+    for plan in plans:
+        check_output_file(plan.path, "--out")
+    if shard_root is not None:
+        check_output_folder(shard_root, "--shard-dir")
+
+
 def run_sweep(
     spec: SweepSpec,
     *,
@@ -1163,11 +1175,7 @@ def run_sweep(
     if executor == "dask":
         _import_dask()
     plans = plan_campaigns(spec)
-    for plan in plans:
-        if not plan.path.parent.is_dir():
-            raise SweepError(f"the folder of {plan.path} does not exist")
-    if shard_root is not None and not Path(shard_root).is_dir():
-        raise SweepError(f"shard folder {shard_root} does not exist")
+    check_outputs(plans, shard_root)
 
     t0 = time.perf_counter()
     summary = SweepSummary(executor=executor + (f" ({scheduler})" if scheduler else ""))

@@ -1,0 +1,135 @@
+"""Bad paths and absurd values: one line, a non-zero exit, nothing simulated, no file.
+
+Each test drives the CLI in-process (Typer's CliRunner) and makes the work itself
+fail loudly if it is ever reached (run_campaign, the sweep's executor), so a check
+that came after the simulation would fail the test instead of only wasting time.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from hopper.archive import ArchiveError, append_trials, open_archive
+from hopper.cli.app import app
+
+runner = CliRunner()
+TINY = ["--particles", "20", "--half-width", "8", "--solver", "lagged", "--g", "0.05", "--workers", "1"]
+
+
+def one_line(result, message: str, code: int = 2) -> str:
+    assert result.exit_code == code, result.output
+    assert "Traceback" not in result.output, result.output
+    assert result.exception is None or isinstance(result.exception, SystemExit), repr(result.exception)
+    lines = [line for line in result.output.strip().splitlines() if line.strip()]
+    assert len(lines) == 1 and message in lines[0], result.output
+    return lines[0]
+
+
+@pytest.fixture
+def no_simulation(monkeypatch):
+    """Any trial that starts fails the test."""
+    import hopper.campaign as campaign
+    import hopper.sweep as sweep
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("a simulation started before the bad input was refused")
+
+    monkeypatch.setattr(campaign, "run_campaign", refuse)
+    monkeypatch.setattr(campaign, "Simulation", refuse)
+    monkeypatch.setattr(sweep, "_execute", refuse)
+
+
+@pytest.fixture
+def a_file(tmp_path) -> Path:
+    path = tmp_path / "FILE"
+    path.write_text("not a folder")
+    return path
+
+
+# -- 2, 3: output paths are checked before anything runs ---------------------------------
+
+
+@pytest.mark.parametrize("where", ["file-as-folder", "proc", "missing", "folder"])
+def test_sim_refuses_an_unwritable_out_before_simulating(tmp_path, a_file, no_simulation, where):
+    out, message = {
+        "file-as-folder": (a_file / "x.h5", "is not a folder"),
+        "proc": (Path("/proc/x.h5"), "cannot create files in /proc"),
+        "missing": (tmp_path / "nowhere" / "x.h5", "the folder of --out does not exist"),
+        "folder": (tmp_path / "dir.h5", "is a folder"),
+    }[where]
+    if where == "folder":
+        out.mkdir()
+    before = sorted(tmp_path.iterdir())
+    one_line(runner.invoke(app, ["sim", *TINY, "--out", str(out)]), message)
+    assert sorted(tmp_path.iterdir()) == before
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--out", "/proc/x.h5"], "cannot create files in /proc"),
+        (["--out", "s.h5", "--shard-dir", "/proc"], "--shard-dir /proc: cannot create files in /proc"),
+        (["--out", "FILE/x.h5"], "is not a folder"),
+        (["--out", "dir.h5"], "--out dir.h5 is a folder; give a file name"),
+        (["--out", "s.h5", "--shard-dir", "FILE"], "is not a folder"),
+    ],
+)
+@pytest.mark.parametrize("dry_run", [False, True])
+def test_sweep_refuses_unwritable_outputs_before_running_even_in_a_dry_run(tmp_path, monkeypatch, a_file, no_simulation, args, message, dry_run):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "dir.h5").mkdir()
+    before = sorted(tmp_path.iterdir())
+    r = runner.invoke(app, ["sweep", *TINY, "-w", "0.6", *args, *(["--dry-run"] if dry_run else [])])
+    one_line(r, message)
+    assert sorted(tmp_path.iterdir()) == before
+
+
+def test_a_failed_archive_write_reports_its_own_error(tmp_path, a_file):
+    """append_trials' clean-up of its temporary file used to raise in its turn
+    (the temporary file cannot exist where its folder is a file), hiding the error."""
+    from test_archive import CONFIG, PROVENANCE, make_result
+
+    with pytest.raises(ArchiveError, match=r"could not write archive .*FILE/x\.h5: .*[Nn]ot a directory"):
+        append_trials(a_file / "x.h5", CONFIG, [make_result(np.random.default_rng(0), 0)], PROVENANCE)
+
+
+@pytest.fixture
+def small_archive(tmp_path) -> Path:
+    from test_archive import CONFIG, PROVENANCE, make_result
+
+    path = tmp_path / "c.h5"
+    append_trials(path, CONFIG, [make_result(np.random.default_rng(1), 0)], PROVENANCE)
+    return path
+
+
+@pytest.mark.parametrize("where", ["missing", "file-as-folder", "proc"])
+def test_show_refuses_an_unwritable_out_before_drawing(tmp_path, small_archive, a_file, monkeypatch, where):
+    import hopper.render as render
+
+    monkeypatch.setattr(render, "save_trial_picture", lambda *a, **k: pytest.fail("drew before checking --out"))
+    out, message = {
+        "missing": (tmp_path / "nowhere" / "s.png", "the folder of --out does not exist"),
+        "file-as-folder": (a_file / "s.png", "is not a folder"),
+        "proc": (Path("/proc/s.png"), "cannot create files in /proc"),
+    }[where]
+    one_line(runner.invoke(app, ["show", str(small_archive), "-k", "0", "--out", str(out)]), message)
+
+
+def test_an_os_error_mid_run_is_one_line(tmp_path, monkeypatch):
+    """Whatever OSError a command meets (a full disk, a folder removed mid-run) ends
+    it with one line naming the error and the file."""
+    import errno
+
+    import hopper.campaign as campaign
+
+    def disk_full(*args, **kwargs):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(tmp_path / "x.h5.tmp"))
+
+    monkeypatch.setattr(campaign, "run_campaign", disk_full)
+    line = one_line(runner.invoke(app, ["sim", *TINY, "--out", str(tmp_path / "x.h5")]), "No space left on device")
+    assert "x.h5.tmp" in line
