@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 from dataclasses import replace
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Optional
 
 import numpy as np
@@ -100,13 +101,15 @@ def sim(
     ),
 ) -> None:
     """Simulate trials of one condition (w/d, g) and archive every finished trial."""
-    from hopper.archive import append_trials, open_archive
-    from hopper.campaign import next_seeds, provenance, run_campaign
-    from hopper.engine import TrialSpec
+    from hopper.archive import append_trials
+    from hopper.campaign import default_batch_size, provenance, run_campaign
+    from hopper.claims import SeedClaims
+    from hopper.outcomes import UNSTABLE
     from hopper.outputs import check_output_file
+    from hopper.seeds import MAX_TRIALS
 
-    if trials < 1:
-        raise fail(f"--trials must be a positive integer, got {trials}")
+    if not 1 <= trials <= MAX_TRIALS:
+        raise fail(f"--trials must be a positive integer of at most {MAX_TRIALS:,}, got {trials}")
     if batch is not None and batch < 1:
         raise fail(f"--batch must be a positive integer, got {batch}")
     if workers < 0:
@@ -116,6 +119,7 @@ def sim(
     if out.suffix not in (".h5", ".hdf5"):
         raise fail(f"--out must end in .h5 or .hdf5, got {out}")
     check_output_file(out, "--out")  # before any trial runs
+    claims = SeedClaims(out, w_over_d, g, seed, trials)  # checks the seed
     cfg = build_config(preset_name, particles, w_over_d, g, dt, solver, integrator, precision, tol, max_time, half_width, wall_angle)
     from hopper.engine import explicit_dt_limit
 
@@ -127,26 +131,29 @@ def sim(
             highlight=False, soft_wrap=True,
         )
     prov = provenance(device, cfg.numerics.precision, command_line())
-    existing = None
     if out.exists():
-        existing = open_archive(out).trials
         append_trials(out, cfg, [], prov)  # checks the archive's configuration only
-    seeds = next_seeds(existing, w_over_d, g, seed, trials)
-    specs = [TrialSpec(w_over_d, g, s) for s in seeds]
     n_workers = workers or os.cpu_count() or 1
     n_workers = min(n_workers, trials)
+    batch = batch or default_batch_size(device, trials, n_workers)
 
-    done = []
-    with trial_progress() as bar:
+    rows = []  # what the summary table shows of each archived trial (not its arrays)
+    with trial_progress() as bar, claims:
         task = bar.add_task(f"w/d={w_over_d:g} g={g:g} N={cfg.scene.n_particles}", total=trials)
 
         def on_done(results):
-            done.extend(results)
+            archived = [r for r in results if r.outcome != UNSTABLE]
+            claims.archived(r.seed for r in archived)
+            rows.extend(SimpleNamespace(w_over_d=r.w_over_d, g=r.g, outcome=r.outcome, n_out=r.n_out, wall_time=r.wall_time)
+                        for r in archived)  # fmt: skip
             bar.advance(task, len(results))
 
-        summary = run_campaign(cfg, specs, device, n_workers, batch, out, prov, on_done, save_every=save_every)
-    console.print(summary_table(summary.results, f"{out.name}: this run"))
-    console.print(f"{len(summary.results)} trials appended to {out}")
+        # the seeds are taken a batch at a time as the trials start, skipping those
+        # the archive and other runs on it hold (hopper/claims.py)
+        summary = run_campaign(cfg, claims.specs(trials, batch), device, n_workers, batch, out, prov, on_done,
+                               save_every=save_every, keep_results=False)  # fmt: skip
+    console.print(summary_table(rows, f"{out.name}: this run"))
+    console.print(f"{len(rows)} trials appended to {out}")
     rate = summary.particle_steps / max(summary.wall_time, 1e-9)
     console.print(f"{summary.particle_steps:.3g} particle-steps in {summary.wall_time:.1f} s: {rate:.3g} particle-steps/s on {prov['device_name']}")
     if summary.failures:

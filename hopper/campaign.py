@@ -6,7 +6,8 @@ shards, resume, Dask) over :func:`hopper.sweep.run_sweep`, which shares
 
 Seeds: in `hopper sim`, trial k of a condition gets seed = campaign seed + k.
 Appending to an existing archive continues after the seeds it already holds for
-that condition, so a trial (w/d, g, seed) is never run twice.  A sweep derives
+that condition (and those other runs on the archive are running:
+:mod:`hopper.claims`), so a trial (w/d, g, seed) is never run twice.  A sweep derives
 each condition's seeds from the campaign seed and the condition instead (see
 :data:`hopper.sweep.SEED_DERIVATION`, recorded in the archive's provenance), so
 that the trials of different conditions are independent.
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import concurrent.futures as futures
 import datetime as _dt
+import itertools
 import multiprocessing
 import os
 import platform
@@ -24,7 +26,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Callable, Collection, Iterable, Iterator, Sequence
 
 import numpy as np
 
@@ -84,27 +86,6 @@ def provenance(device: str, precision: str, command_line: str | None = None) -> 
     }
 
 
-def next_seeds(existing: dict[str, np.ndarray] | None, w_over_d: float, g: float, base_seed: int, count: int) -> list[int]:
-    """`count` seeds base_seed + k, k = 0, 1, ..., skipping those the archive holds for (w/d, g).
-
-    Raises ConfigError for a negative base seed (trial seeds seed NumPy's
-    SeedSequence, which takes non-negative integers)."""
-    if not 0 <= base_seed < 2**63 - count:
-        from hopper.config import ConfigError
-
-        raise ConfigError(f"--seed must be a non-negative integer below 2**63 - trials, got {base_seed}")
-    used: set[int] = set()
-    if existing is not None and len(existing.get("seed", [])):
-        mask = (existing["w_over_d"] == w_over_d) & (existing["g"] == g)
-        used = set(int(s) for s in existing["seed"][mask])
-    seeds, k = [], 0
-    while len(seeds) < count:
-        if base_seed + k not in used:
-            seeds.append(base_seed + k)
-        k += 1
-    return seeds
-
-
 def _run_batch(config_json: str, specs: Sequence[TrialSpec], device: str, save_every: int | None = None) -> list[TrialResult]:
     """Worker entry point (a separate process on the CPU)."""
     return Simulation(SimConfig.from_json(config_json), specs, device, save_every=save_every).run()
@@ -144,9 +125,15 @@ def default_batch_size(device: str, n_trials: int, workers: int) -> int:
     return 1
 
 
+def _batches(specs: Iterable[TrialSpec], size: int) -> Iterator[list[TrialSpec]]:
+    it = iter(specs)
+    while batch := list(itertools.islice(it, size)):
+        yield batch
+
+
 def run_campaign(
     config: SimConfig,
-    specs: Sequence[TrialSpec],
+    specs: Collection[TrialSpec],
     device: str = "cpu",
     workers: int = 1,
     batch_size: int | None = None,
@@ -154,18 +141,24 @@ def run_campaign(
     provenance_info: dict | None = None,
     on_trials_done: Callable[[list[TrialResult]], None] | None = None,
     save_every: int | None = None,
+    keep_results: bool = True,
 ) -> CampaignSummary:
     """Run trials in batches, archiving each finished batch at once.
 
+    specs: any sized iterable; it is iterated lazily, one batch as a worker
+    needs it (at most two batches per worker ahead), so its items may be made
+    on demand (:class:`hopper.claims.ClaimedSpecs` takes seeds as they run).
     Unstable trials are never archived; they are returned in `failures`.
     save_every: store every particle's position every this many steps (frames,
     for `hopper show --movie`; see :class:`~hopper.engine.Simulation`).
+    keep_results: keep every archived TrialResult in the summary's `results`
+    (False: a long campaign's memory stays bounded; `on_trials_done` sees them).
     """
     from hopper.archive import append_trials
 
-    specs = list(specs)
-    batch_size = batch_size or default_batch_size(device, len(specs), workers)
-    batches = [specs[i : i + batch_size] for i in range(0, len(specs), batch_size)]
+    n_trials = len(specs)
+    batch_size = batch_size or default_batch_size(device, n_trials, workers)
+    batches = _batches(specs, batch_size)
     summary = CampaignSummary()
     t0 = time.perf_counter()
     prov = provenance_info or provenance(device, config.numerics.precision)
@@ -175,12 +168,13 @@ def run_campaign(
         summary.failures.extend(r for r in results if r.outcome == UNSTABLE)
         if archive_path is not None and good:
             append_trials(archive_path, config, good, prov)
-        summary.results.extend(good)
+        if keep_results:
+            summary.results.extend(good)
         summary.particle_steps += sum(r.steps * r.n_particles for r in results)
         if on_trials_done is not None:
             on_trials_done(results)
 
-    if workers <= 1 or device.startswith("cuda") or len(batches) == 1:
+    if workers <= 1 or device.startswith("cuda") or n_trials <= batch_size:
         for batch in batches:
             ended = ThrottledFlush(finish)  # archive trials as they end
             Simulation(config, batch, device, save_every=save_every).run(on_finished=ended)
@@ -188,10 +182,15 @@ def run_campaign(
     else:
         ctx = multiprocessing.get_context("spawn")
         with futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            pending = {pool.submit(_run_batch, config.to_json(), batch, device, save_every) for batch in batches}
+            pending: set = set()
             try:
-                for fut in futures.as_completed(pending):
-                    finish(fut.result())
+                for batch in itertools.chain(batches, [None]):
+                    while pending and (batch is None or len(pending) >= 2 * workers):
+                        done, pending = futures.wait(pending, return_when=futures.FIRST_COMPLETED)
+                        for fut in done:
+                            finish(fut.result())
+                    if batch is not None:
+                        pending.add(pool.submit(_run_batch, config.to_json(), batch, device, save_every))
             except BaseException:
                 for fut in pending:
                     fut.cancel()

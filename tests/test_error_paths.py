@@ -133,3 +133,46 @@ def test_an_os_error_mid_run_is_one_line(tmp_path, monkeypatch):
     monkeypatch.setattr(campaign, "run_campaign", disk_full)
     line = one_line(runner.invoke(app, ["sim", *TINY, "--out", str(tmp_path / "x.h5")]), "No space left on device")
     assert "x.h5.tmp" in line
+
+
+# -- 1: sim --trials is bounded, and its seeds are taken as the trials start ---------------
+
+
+def test_sim_trials_are_bounded_like_a_sweeps(tmp_path, no_simulation):
+    r = runner.invoke(app, ["sim", *TINY, "--trials", "1000000000000", "--out", str(tmp_path / "x.h5")])
+    one_line(r, "--trials must be a positive integer of at most 10,000,000, got 1000000000000")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_seeds_are_taken_a_batch_at_a_time_skipping_archived_and_claimed_ones(tmp_path):
+    """10 million trials cost no memory up front: the seeds come a block at a time
+    as the campaign iterates, and skip the archive's seeds and those another live
+    run has claimed; a claim left by a dead run is dropped."""
+    import json
+
+    from test_archive import CONFIG, PROVENANCE, make_result
+
+    from hopper.claims import SeedClaims, claims_folder
+
+    path = tmp_path / "c.h5"
+    rng = np.random.default_rng(0)
+    append_trials(path, CONFIG, [make_result(rng, s, 0.6, 0.05) for s in (0, 2)], PROVENANCE)
+    folder = claims_folder(path)
+    folder.mkdir()
+    (folder / "deadhost-1-0.seeds").write_text(json.dumps({"w_over_d": 0.6, "g": 0.05, "seeds": [1, 3]}))
+    with SeedClaims(path, 0.6, 0.05, 0, 10_000_000) as other:
+        assert other.take(2) == [1, 3]  # the dead run's claim is gone
+        assert not (folder / "deadhost-1-0.seeds").exists()
+        with SeedClaims(path, 0.6, 0.05, 0, 10_000_000) as mine:
+            specs = mine.specs(10_000_000, 4)
+            it = iter(specs)
+            first = [next(it).seed for _ in range(5)]
+            assert len(specs) == 10_000_000
+            assert first == [4, 5, 6, 7, 8]  # not 0, 2 (archived) nor 1, 3 (claimed by a live run)
+            held = [json.loads(p.read_text())["seeds"] for p in folder.glob("*.seeds") if p != other._path]
+            assert held == [[4, 5, 6, 7, 8, 9, 10, 11]]  # two blocks of 4, nothing more
+            mine.archived([4, 5])
+            assert other.take(1) == [12]
+            assert mine.take(1) == [13]
+        assert sorted(p.name for p in folder.iterdir()) == ["lock", other._path.name]
+    assert not folder.exists()  # the last run removes the folder
