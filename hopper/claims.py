@@ -69,7 +69,10 @@ class SeedClaims:
 
     def __exit__(self, *exc) -> None:
         def empty() -> bool:
-            return all(p.name == "lock" for p in self.folder.iterdir())
+            try:
+                return all(p.name == "lock" for p in self.folder.iterdir())
+            except FileNotFoundError:
+                return False
 
         with hold(self.folder / "lock", remove_if=empty):
             with contextlib.suppress(FileNotFoundError):

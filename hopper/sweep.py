@@ -884,21 +884,24 @@ def _fsync_dir(folder: str) -> None:
 @contextlib.contextmanager
 def _locked(folder: Path, archive: Path) -> Iterator[None]:
     """Hold an exclusive lock on FOLDER/sweep.lock for the sweep (released by the
-    kernel if the process dies)."""
-    lock = folder / "sweep.lock"
-    fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
-    try:
-        try:
-            import fcntl
+    kernel if the process dies), creating the folder; if the sweep leaves nothing
+    else there (it was refused, or stopped before writing), the lock and the
+    folder go too."""
+    from hopper.locks import hold
 
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise SweepError(f"another hopper sweep is writing {archive} (it holds {lock}); wait for it to end") from None
-        except (ImportError, OSError):
-            pass  # no flock on this filesystem: run unlocked
+    lock = folder / "sweep.lock"
+
+    def busy() -> SweepError:
+        return SweepError(f"another hopper sweep is writing {archive} (it holds {lock}); wait for it to end")
+
+    def unused() -> bool:
+        try:
+            return all(p.name == lock.name for p in folder.iterdir())
+        except FileNotFoundError:  # the sweep removed it when everything was merged
+            return False
+
+    with hold(lock, blocking=False, busy=busy, remove_if=unused):
         yield
-    finally:
-        os.close(fd)
 
 
 # -- executors ----------------------------------------------------------------
@@ -1095,7 +1098,7 @@ def _client_provenance(device: str, precision: str, command_line: str) -> dict[s
 
 
 def _check_resumable(plan: CampaignPlan, spec: SweepSpec, resume: bool, shards: list[Path]) -> None:
-    from hopper.archive import open_archive
+    from hopper.archive import append_trials, open_archive
 
     path = plan.path
     if not path.exists():
@@ -1104,6 +1107,7 @@ def _check_resumable(plan: CampaignPlan, spec: SweepSpec, resume: bool, shards: 
         return
     if not resume:
         raise SweepError(f"{path} exists; pass --resume to continue its sweep, or choose another --out")
+    append_trials(path, plan.config, [], {})  # the configuration must match (nothing is written)
     campaign = open_archive(path)
     for prov in campaign.appends:
         if "sweep_campaign_seed" not in prov:
@@ -1186,7 +1190,6 @@ def run_sweep(
     with contextlib.ExitStack() as stack:
         client = stack.enter_context(_dask_client(workers, scheduler, connect_timeout)) if executor == "dask" else None
         for plan, folder in zip(plans, folders):
-            folder.mkdir(exist_ok=True)
             stack.enter_context(_locked(folder, plan.path))
         outcomes: list[CampaignOutcome] = []
         present_sets: list[set] = []  # each archive's trial keys, kept up to date by the merges

@@ -176,3 +176,39 @@ def test_seeds_are_taken_a_batch_at_a_time_skipping_archived_and_claimed_ones(tm
             assert mine.take(1) == [13]
         assert sorted(p.name for p in folder.iterdir()) == ["lock", other._path.name]
     assert not folder.exists()  # the last run removes the folder
+
+
+# -- 6: a refused sweep leaves no shard folder or lock behind -----------------------------
+
+
+def test_a_refused_resume_leaves_no_shard_folder_or_lock(tmp_path, monkeypatch, no_simulation):
+    from dataclasses import replace
+
+    from hopper.config import preset
+    from hopper.sweep import shard_folder
+
+    monkeypatch.chdir(tmp_path)
+    other = preset("paper")
+    append_trials("s.h5", replace(other, scene=replace(other.scene, n_particles=30)), [], {"made": "by a test"})
+    before = Path("s.h5").read_bytes()
+    r = runner.invoke(app, ["sweep", *TINY, "-w", "0.6", "--out", "s.h5", "--resume"])
+    one_line(r, "s.h5 was made with a different configuration")
+    assert Path("s.h5").read_bytes() == before
+    assert not shard_folder(Path("s.h5")).exists()
+
+
+def test_a_sweep_stopped_before_writing_anything_removes_its_lock(tmp_path, monkeypatch):
+    """Whatever stops a sweep after it took the lock, a shard folder holding nothing
+    but the lock goes with it (a folder with shards stays for --resume)."""
+    import hopper.sweep as sweep_module
+    from hopper.sweep import run_sweep, shard_folder
+    from test_sweep import tiny_spec
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("stopped after taking the lock")
+
+    monkeypatch.setattr(sweep_module, "_drop_spent_checkpoints", broken)
+    out = tmp_path / "s.h5"
+    with pytest.raises(RuntimeError, match="after taking the lock"):
+        run_sweep(tiny_spec(out, trials=1))
+    assert not shard_folder(out).exists()
