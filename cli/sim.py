@@ -10,6 +10,7 @@ from typing import Optional
 
 import numpy as np
 import typer
+from rich.markup import escape
 from rich.table import Table
 
 from hopper.cli.common import command_line, console, err_console, fail, trial_progress, user_errors
@@ -104,6 +105,7 @@ def sim(
     from hopper.archive import append_trials
     from hopper.campaign import default_batch_size, provenance, run_campaign
     from hopper.claims import SeedClaims
+    from hopper.limits import check_feasible
     from hopper.outcomes import UNSTABLE
     from hopper.outputs import check_output_file
     from hopper.seeds import MAX_TRIALS
@@ -121,20 +123,14 @@ def sim(
     check_output_file(out, "--out")  # before any trial runs
     claims = SeedClaims(out, w_over_d, g, seed, trials)  # checks the seed
     cfg = build_config(preset_name, particles, w_over_d, g, dt, solver, integrator, precision, tol, max_time, half_width, wall_angle)
-    from hopper.engine import explicit_dt_limit
-
-    limit = explicit_dt_limit(cfg)
-    if cfg.numerics.dt > limit:
-        err_console.print(
-            f"[yellow]warning:[/] dt = {cfg.numerics.dt:g} is past {cfg.numerics.integrator}'s linear stability limit "
-            f"{limit:.3g} for the stiffest contact (a small disk on a wall); runs may chatter or stop as unstable",
-            highlight=False, soft_wrap=True,
-        )
+    n_workers = workers or os.cpu_count() or 1
+    n_workers = min(n_workers, trials)
+    # refuses what cannot work (a step past the blow-up test, centuries, memory); warns of dt and days
+    for warning in check_feasible(cfg, trials, device, n_workers, batch):
+        err_console.print(f"[yellow]warning:[/] {escape(warning)}", highlight=False, soft_wrap=True)
     prov = provenance(device, cfg.numerics.precision, command_line())
     if out.exists():
         append_trials(out, cfg, [], prov)  # checks the archive's configuration only
-    n_workers = workers or os.cpu_count() or 1
-    n_workers = min(n_workers, trials)
     batch = batch or default_batch_size(device, trials, n_workers)
 
     rows = []  # what the summary table shows of each archived trial (not its arrays)

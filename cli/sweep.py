@@ -78,6 +78,23 @@ def _archive_rows(outcome, spec):
     return rows
 
 
+def _warn_feasibility(plans, trials: int, device: str, workers: int, batch: Optional[int]) -> None:
+    """Refuse archives whose trials cannot work or end (hopper.limits); print the
+    warnings of the others (dt past the stability limit, days of work), once each."""
+    from rich.markup import escape
+
+    from hopper.limits import check_feasible
+
+    shown = set()
+    for plan in plans:
+        for warning in check_feasible(plan.config, trials, device, workers, batch, plan.conditions):
+            if warning in shown:
+                continue
+            shown.add(warning)
+            where = f"{plan.path.name}: " if len(plans) > 1 and warning.startswith("expected cost") else ""
+            err_console.print(f"[yellow]warning:[/] {escape(where + warning)}", highlight=False, soft_wrap=True)
+
+
 @user_errors
 def sweep(
     config_file: Optional[Path] = typer.Option(None, "--config", "-c", help="TOML sweep file (see docs/campaigns.md); options given here override it."),
@@ -128,9 +145,11 @@ def sweep(
     }  # fmt: skip
     spec = spec_from_options(config_file, options, set_values or [], out=out, seed=seed, trials=trials)
     n_workers = workers or os.cpu_count() or 1
+    plans = plan_campaigns(spec)
+    check_outputs(plans, shard_dir)
+    _warn_feasibility(plans, spec.trials, device, n_workers, batch)
 
     if dry_run:
-        check_outputs(plan_campaigns(spec), shard_dir)
         console.print(_plan_table(spec, survey(spec, shard_dir)))
         return
 

@@ -212,3 +212,92 @@ def test_a_sweep_stopped_before_writing_anything_removes_its_lock(tmp_path, monk
     with pytest.raises(RuntimeError, match="after taking the lock"):
         run_sweep(tiny_spec(out, trials=1))
     assert not shard_folder(out).exists()
+
+
+# -- 5: physically meaningless g, tol, N are refused with the reason -----------------------
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--g", "1e300"], "a free particle falls 1e+299 <R> in one step, past the 0.25 <R>"),
+        (["--g", "1", "--integrator", "implicit", "--dt", "1"], "so every trial would stop at its first step"),
+        (["--g", "1e-300"], "one trial of 20 particles would take ~"),
+        (["--tol", "1e-300", "--solver", "exact"], "tol = 1e-300 is below what conjugate gradients can reach in float64"),
+        (["--particles", "5000000"], "every trial would end as a timeout before its exit opened"),
+        (["--particles", "10000000", "--trials", "4096", "--batch", "4096"], "4096 trial(s) of 10,000,000 particles at once need at least"),
+    ],
+)
+def test_sim_refuses_physically_meaningless_values_with_the_reason(tmp_path, no_simulation, args, message):
+    r = runner.invoke(app, ["sim", *TINY, *args, "--out", str(tmp_path / "x.h5")], env={"COLUMNS": "1000"})
+    one_line(r, message)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_sweep_refuses_them_too_naming_the_condition(tmp_path, monkeypatch, no_simulation):
+    monkeypatch.chdir(tmp_path)
+    r = runner.invoke(app, ["sweep", *TINY, "-w", "0.6", "-g", "0.05,1e-300", "--out", "s.h5"], env={"COLUMNS": "1000"})
+    one_line(r, "at g = 1e-300, w/d = 0.6: one trial of 20 particles would take")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_the_trial_length_estimates_hold_for_every_committed_campaign():
+    """The lower bound (used to refuse) is below every archived trial's step count,
+    and the typical estimate (used to warn of the cost) is within a factor 3 of each
+    condition's median, over every campaign in archive/ (N = 100-800, g = 1e-4 to
+    5e-2, RK4 and implicit)."""
+    import glob
+
+    from hopper.limits import LOWER_FALLS, TYPICAL_FALLS, trial_steps
+
+    paths = sorted(glob.glob(str(Path(__file__).parent.parent / "archive" / "*.h5")))
+    assert len(paths) >= 10
+    checked = 0
+    for path in paths:
+        c = open_archive(path)
+        t = c.trials
+        for w, g in sorted(set(zip(t["w_over_d"].tolist(), t["g"].tolist()))):
+            steps = t["steps"][(t["w_over_d"] == w) & (t["g"] == g)]
+            cfg = c.config.with_condition(w, g)
+            assert trial_steps(cfg, LOWER_FALLS) < steps.min(), (path, w, g)
+            ratio = trial_steps(cfg, TYPICAL_FALLS) / np.median(steps)
+            assert 1 / 3 < ratio < 3, (path, w, g, ratio)
+            checked += 1
+    assert checked > 50
+
+
+def test_days_of_work_are_announced_with_their_cost():
+    from dataclasses import replace
+
+    from hopper.config import preset
+    from hopper.limits import check_feasible
+
+    paper = preset("paper")
+    assert check_feasible(paper, 1) == []  # one paper trial: minutes
+    slow = paper.with_condition(g=1e-4)
+    (warning,) = check_feasible(slow, 100, "cpu", workers=2)
+    assert warning.startswith("expected cost ~") and "days on 2 CPU worker(s) for 100 trial(s) of 800 particles" in warning
+    implicit = replace(slow, numerics=replace(slow.numerics, integrator="implicit", dt=50.0))
+    assert check_feasible(implicit, 100, "cpu", workers=2) == []  # the implicit method's large steps: hours
+
+
+def test_memory_beyond_the_device_is_refused(monkeypatch):
+    import hopper.limits as limits
+    from hopper.config import ConfigError, preset
+
+    monkeypatch.setattr(limits, "_machine_memory", lambda device: (1e9, "a 1 GB test machine's memory"))
+    limits.check_feasible(preset("paper"), 4096, "cuda", batch=2)  # 1,600 particles at once: 0.8 MB
+    with pytest.raises(ConfigError, match=r"4096 trial\(s\) of 800 particles at once need at least 1.64 GB .*"
+                                          r"more than a 1 GB test machine's memory"):
+        limits.check_feasible(preset("paper"), 4096, "cuda")
+
+
+# -- 7: the smaller ones --------------------------------------------------------------------
+
+
+def test_sweep_warns_of_dt_past_the_stability_limit_up_front(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    r = runner.invoke(app, ["sweep", *TINY, "-w", "0.6", "--dt", "1.0", "--integrator", "rk4", "--out", "s.h5", "--dry-run"],
+                      env={"COLUMNS": "1000"})
+    assert r.exit_code == 0, r.output
+    assert "warning: dt = 1 is past rk4's linear stability limit" in r.output

@@ -147,17 +147,25 @@ def test_a_spurious_rest_past_the_limit_is_not_reported_as_a_clog(integrator, dt
 # -- end to end: hopper sim with a dt far past the limit ---------------------------------
 @pytest.mark.parametrize("integrator", list(INTEGRATORS))
 def test_sim_with_a_huge_dt_exits_1_and_archives_nothing_false(tmp_path, integrator):
+    """Explicit methods at dt = 12 blow up; the implicit one at dt = 50, g = 0.05 is
+    refused before it runs (a free particle would fall 2.5 <R> a step, past the
+    engine's blow-up test: hopper/limits.py)."""
     from hopper.archive import open_archive
     from hopper.cli.app import app
 
     out = tmp_path / "c.h5"
-    args = ["sim", "--particles", "30", "--g", "0.05", "--half-width", "8", "--w-over-d", "0.8", "--workers", "1",
-            "--trials", "2", "--integrator", integrator, "--dt", "50", "--out", str(out)]  # fmt: skip
+    g, dt = ("0.05", "50") if integrator == "implicit" else ("0.02", "12")
+    args = ["sim", "--particles", "30", "--g", g, "--half-width", "8", "--w-over-d", "0.8", "--workers", "1",
+            "--trials", "2", "--integrator", integrator, "--dt", dt, "--out", str(out)]  # fmt: skip
     r = CliRunner().invoke(app, args)
-    assert r.exit_code == 1, r.output
     text = " ".join(r.output.split())  # the console wraps long lines
+    if integrator == "implicit":
+        assert r.exit_code == 2 and "every trial would stop at its first step" in text, r.output
+        assert not out.exists()
+        return
+    assert r.exit_code == 1, r.output
     assert text.count("was not archived") == 2
-    assert "blew up" in text and f"integrator {integrator}" in text and "dt = 50" in text and "try a smaller --dt" in text
+    assert "blew up" in text and f"integrator {integrator}" in text and f"dt = {dt}" in text and "try a smaller --dt" in text
     if out.exists():
         trials = open_archive(out).trials
         outcomes = set(np.asarray(trials["outcome"]).astype(str)) if len(trials.get("seed", [])) else set()

@@ -386,10 +386,11 @@ def test_sim_refuses_a_negative_seed_in_one_line(tmp_path, monkeypatch):
 
 def test_unstable_trials_are_reported_and_not_archived(tmp_path):
     out = tmp_path / "u.h5"
-    args = ["sweep", *TINY, "--integrator", "euler", "--dt", "4", "-w", "0.6", "-g", "0.1", "--workers", "1", "--out", str(out)]
+    args = ["sweep", *TINY, "--integrator", "euler", "--dt", "4", "-w", "0.6", "-g", "0.05", "--workers", "1", "--out", str(out)]
     r = runner.invoke(app, args, env={"COLUMNS": "400"})
     assert r.exit_code == 1, r.output
-    assert f"trial seed {trial_seed(0, 0.6, 0.1, 0)} (w/d=0.6, g=0.1) was not archived" in r.output
+    assert "dt = 4 is past euler's linear stability limit" in r.output  # warned before it ran
+    assert f"trial seed {trial_seed(0, 0.6, 0.05, 0)} (w/d=0.6, g=0.05) was not archived" in r.output
     assert open_archive(out).n_trials == 0 and not shard_folder(out).exists()
 
 
