@@ -22,7 +22,7 @@ def show(
     trial: int = typer.Option(..., "--trial", "-k", help="Trial index, 0 to n_trials - 1 (see hopper info)."),
     out: Path | None = typer.Option(
         None, "--out", "-o",
-        help="Output PNG (a PDF is written beside it); default FILESTEM_trialK.png here. "
+        help="Output PNG or PDF (the other is written beside it); default FILESTEM_trialK.png here. "
         "With --movie: a .gif or .mp4 (needs ffmpeg); default FILESTEM_trialK.gif.",
     ),
     movie: bool = typer.Option(
@@ -49,14 +49,16 @@ def show(
 def show_trial(campaign: Campaign, k: int, out: Path | None, movie: bool = False, forces: bool = True) -> list[Path]:
     """Render trial k of a loaded campaign; return the files written.
 
-    Raises UserError for a trial index out of range, or for --movie on a trial
-    without frames; OutputPathError for an output that cannot be written.  When the archive stores no arch for a clogged trial (an
+    Raises UserError for a trial index out of range, a picture's `out` of
+    another suffix than .png or .pdf, or for --movie on a trial without frames; OutputPathError for an output that cannot be written.  When the archive stores no arch for a clogged trial (an
     archive written before arches were stored), the arch is found anew from the
     final state.
     """
     from hopper.arch import arch_indices
     from hopper.render import save_trial_picture
 
+    if not movie and out is not None and out.suffix.lower() not in (".png", ".pdf"):
+        raise UserError(f"--out {out}: the picture is written as PNG and PDF; give a name ending in .png or .pdf")
     n = campaign.n_trials
     if not 0 <= k < n:
         raise UserError(f"trial {k} is out of range: {campaign.path} holds {n} trial(s), 0 to {n - 1}")

@@ -301,3 +301,36 @@ def test_sweep_warns_of_dt_past_the_stability_limit_up_front(tmp_path, monkeypat
                       env={"COLUMNS": "1000"})
     assert r.exit_code == 0, r.output
     assert "warning: dt = 1 is past rk4's linear stability limit" in r.output
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--out", "s.txt"], "--out s.txt: the picture is written as PNG and PDF; give a name ending in .png or .pdf"),
+        (["--out", "s"], "give a name ending in .png or .pdf"),
+    ],
+)
+def test_show_refuses_an_out_it_would_not_honour(tmp_path, small_archive, monkeypatch, args, message):
+    monkeypatch.chdir(tmp_path)
+    before = sorted(tmp_path.iterdir())
+    one_line(runner.invoke(app, ["show", str(small_archive), "-k", "0", *args]), message)
+    assert sorted(tmp_path.iterdir()) == before
+
+
+def test_show_honours_a_pdf_out(tmp_path, small_archive):
+    r = runner.invoke(app, ["show", str(small_archive), "-k", "0", "--out", str(tmp_path / "s.pdf"), "--no-forces"])
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "s.pdf").stat().st_size > 0 and (tmp_path / "s.png").stat().st_size > 0
+
+
+def test_compare_of_campaigns_with_no_shared_condition_fails_in_one_line(tmp_path):
+    from test_archive import CONFIG, PROVENANCE, make_result
+
+    rng = np.random.default_rng(2)
+    a, b = tmp_path / "a.h5", tmp_path / "b.h5"
+    append_trials(a, CONFIG, [make_result(rng, s, 1.6, 1e-2) for s in range(2)], PROVENANCE)
+    append_trials(b, CONFIG, [make_result(rng, s, 2.4, 1e-2) for s in range(2)], PROVENANCE)
+    one_line(runner.invoke(app, ["compare", str(a), str(b)], env={"COLUMNS": "1000"}),
+             "share no condition (w/d, g, N), so there is nothing to compare: A holds w/d=1.6 g=0.01 N=40; "
+             "B holds w/d=2.4 g=0.01 N=40")
+    assert runner.invoke(app, ["compare", str(a), str(a)]).exit_code == 0
