@@ -7,10 +7,11 @@ A campaign is a set of trials that share one base configuration (a
 for readers that only have h5py.
 
 Writing (:func:`append_trials`) is crash-safe: the new version of the file is
-written beside the old one as ``path + ".tmp"``, fsynced and moved over the old one
-with :func:`os.replace`, so a process killed at any moment leaves the old file or
-the new file, never a mixture.  Each append costs O(file size) (the old file is
-copied); campaign files stay small unless their trials stored frames (schema 1.1,
+built in memory, written beside the old one as ``path + ".tmp"``, fsynced and
+moved over the old one with :func:`os.replace`, so a process killed at any moment
+(or a disk that fills) leaves the old file or the new file, never a mixture.
+Each append costs O(file size) of time and memory (the old file is copied);
+campaign files stay small unless their trials stored frames (schema 1.1,
 ``hopper sim --save-every``), which cost n_frames x N x 8 bytes per trial.
 
 Reading (:func:`open_archive`) validates the file and loads it into memory, except
@@ -22,6 +23,7 @@ from __future__ import annotations
 
 import contextlib
 import getpass
+import io
 import json
 import math
 import os
@@ -599,19 +601,28 @@ def append_trials(
                 return
         tmp = path + ".tmp"
         try:
-            if exists:
-                _compact_copy(path, tmp)
-            with h5py.File(tmp, "r+" if exists else "w", libver=_LIBVER) as f:
+            # The new file is built in memory and reaches the disk in one plain
+            # write: a full disk fails that write with an OSError.  HDF5 itself
+            # never writes to the disk, as it does not recover from a failed write
+            # (a failed flush left the file open in the library, with tracebacks
+            # at every later clean-up, and then crashed the process).
+            image = io.BytesIO()
+            with h5py.File(image, "w", libver=_LIBVER) as f:
                 extra: dict[str, Any] = {}
                 if not exists:
                     _create_layout(f, config, provenance)
-                elif campaign.schema_version[1] < SCHEMA_VERSION[1]:
-                    _upgrade_layout(f, config, campaign.n_trials)
-                    extra["schema_upgrade"] = (
-                        f"{campaign.schema_version[0]}.{campaign.schema_version[1]} -> "
-                        f"{SCHEMA_VERSION[0]}.{SCHEMA_VERSION[1]}"
-                    )
+                else:
+                    _compact_copy(path, f)
+                    if campaign.schema_version[1] < SCHEMA_VERSION[1]:
+                        _upgrade_layout(f, config, campaign.n_trials)
+                        extra["schema_upgrade"] = (
+                            f"{campaign.schema_version[0]}.{campaign.schema_version[1]} -> "
+                            f"{SCHEMA_VERSION[0]}.{SCHEMA_VERSION[1]}"
+                        )
                 _write_trials(f, config, results, frame_radii, {**provenance, **extra})
+            with open(tmp, "wb") as out:
+                out.write(image.getbuffer())
+            del image
             _fsync(tmp)
             os.replace(tmp, path)
         except BaseException as exc:
@@ -627,12 +638,13 @@ def append_trials(
                 os.fsync(dir_fd)
 
 
-def _compact_copy(src: str, dst: str) -> None:
-    """Copy an archive object by object (HDF5's H5Ocopy: chunks as stored, no free
-    space).  A byte copy would carry the space that earlier appends freed when they
-    grew the datasets, and a sweep that merges trial by trial grew 16x larger than
-    its data (8.7 MB for 210 trials of 100 particles, 0.55 MB compact)."""
-    with h5py.File(src, "r") as f, h5py.File(dst, "w", libver=_LIBVER) as g:
+def _compact_copy(src: str, g: h5py.File) -> None:
+    """Copy an archive into the empty file g object by object (HDF5's H5Ocopy:
+    chunks as stored, no free space).  A byte copy would carry the space that
+    earlier appends freed when they grew the datasets, and a sweep that merges
+    trial by trial grew 16x larger than its data (8.7 MB for 210 trials of 100
+    particles, 0.55 MB compact)."""
+    with h5py.File(src, "r") as f:
         for key, value in f.attrs.items():
             g.attrs[key] = value
         for name in f:

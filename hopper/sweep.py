@@ -768,19 +768,31 @@ def _device_kind(device: str) -> str:
 
 
 def write_checkpoint(path: str | os.PathLike, config_json: str, device: str, saved: dict[str, np.ndarray]) -> None:
-    """Save a :meth:`Simulation.checkpoint` atomically (temporary file, rename)."""
+    """Save a :meth:`Simulation.checkpoint` atomically (temporary file, rename).
+    Built in memory and written in one plain write, like an archive (a full disk
+    is an OSError there, which HDF5 never sees; hopper/archive.py)."""
+    import io
+
     import h5py
 
     from hopper.campaign import git_commit
 
     path = os.fspath(path)
     tmp = path + ".tmp"
-    with h5py.File(tmp, "w") as f:
+    image = io.BytesIO()
+    with h5py.File(image, "w") as f:
         f.attrs.update(checkpoint_version=CHECKPOINT_VERSION, config_json=config_json, device_kind=_device_kind(device),
                        device=device, git_commit=git_commit())  # fmt: skip
         for name, values in saved.items():
             f.create_dataset(name, data=values, compression="gzip", compression_opts=1, shuffle=True)
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as out:
+            out.write(image.getbuffer())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.remove(tmp)
+        raise
 
 
 def list_checkpoints(folder: Path) -> list[Path]:

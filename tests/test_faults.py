@@ -7,6 +7,7 @@ promises") lists which promise each test checks.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -49,3 +50,198 @@ def test_two_sims_on_one_archive_with_the_same_seed_lose_nothing(tmp_path):
     assert sorted(runs) == [False] * 4 + [True] * 4  # one append per trial, four from each
     assert runs != sorted(runs) and runs != sorted(runs, reverse=True)  # they ran at the same time
     assert sorted(p.name for p in tmp_path.iterdir()) == ["c.h5"]  # no claims left behind
+
+
+# -- SIGKILL of a sweep at random moments, on both executors ------------------------------------
+
+SWEEP = ["--particles", "20", "--half-width", "8", "--solver", "lagged", "-w", "0.6,2.0", "-g", "0.05", "--trials", "3"]
+
+
+def _spec(out: Path):
+    from test_sweep import tiny_spec
+
+    return tiny_spec(out, trials=3, w=(0.6, 2.0), g=(0.05,))
+
+
+@pytest.fixture(scope="module")
+def reference_path(tmp_path_factory) -> Path:
+    """The uninterrupted sweep, in this process (its kernels warm the cache the
+    killed processes load)."""
+    from hopper.sweep import run_sweep
+
+    path = tmp_path_factory.mktemp("reference") / "reference.h5"
+    assert run_sweep(_spec(path)).complete
+    return path
+
+
+@pytest.fixture(scope="module")
+def reference(reference_path) -> dict:
+    from test_sweep import by_key
+
+    trials = by_key(reference_path)
+    assert len(trials) == 6 and {v[0] for v in trials.values()} >= {"drained"}
+    return trials
+
+
+def _snapshot(out: Path) -> tuple[float, tuple[str, ...]]:
+    """What shows that a sweep made progress: the archive's mtime and the shards."""
+    from hopper.sweep import list_shards, shard_folder
+
+    mtime = out.stat().st_mtime if out.exists() else 0.0
+    return mtime, tuple(p.name for p in list_shards(shard_folder(out)))
+
+
+def _kill_at_random_moments(out: Path, executor: list[str], kills: int, seed: int, reference: dict) -> list[int]:
+    """Start `hopper sweep ... --resume` `kills` times and SIGKILL its process
+    group (the client and its workers: the machine went away) once at a random
+    moment of start-up and otherwise at random moments after it made progress;
+    after each kill check what it left. Returns how many trials it had finished
+    (archived or in a shard) after each kill."""
+    from test_sweep import _check_partial, _sweeping
+
+    cmd = [*SIM[:-1], "sweep", *SWEEP, *executor, "--out", str(out), "--resume"]
+    rng = np.random.default_rng(seed)
+    counts = []
+    for attempt in range(kills):
+        before = _snapshot(out)
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        deadline = time.monotonic() + 120
+        while not _sweeping(proc.pid) and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        if attempt > 0:  # wait for a trial to reach a shard or the archive, then a random moment
+            while _snapshot(out) == before and proc.poll() is None and time.monotonic() < deadline:
+                time.sleep(0.02)
+        time.sleep(float(rng.uniform(0.0, 1.5)))
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+        _check_partial(out, reference)  # the archive opens; each trial in it and in the shards is whole and identical
+        counts.append(len(_finished(out)))
+    return counts
+
+
+def _finished(out: Path) -> set:
+    """The trials a killed sweep left, in its archive or in its shards."""
+    from test_sweep import by_key
+
+    from hopper.sweep import list_shards, shard_folder
+
+    keys = set(by_key(out)) if out.exists() else set()
+    for shard in list_shards(shard_folder(out)):
+        keys |= set(by_key(shard))
+    return keys
+
+
+def _finish_and_compare(out: Path, reference: dict, counts: list[int], **executor) -> None:
+    from test_sweep import by_key
+
+    from hopper.sweep import run_sweep, shard_folder
+
+    assert counts == sorted(counts)  # a finished trial is never lost
+    summary = run_sweep(_spec(out), resume=True, **executor)
+    assert summary.complete and summary.campaigns[0].present_after == 6
+    assert summary.campaigns[0].ran == 6 - counts[-1]  # only the unfinished ones ran again
+    assert by_key(out) == reference  # 0 lost, 0 duplicated, outcomes and trajectories identical
+    assert open_archive(out).n_trials == 6
+    assert not shard_folder(out).exists()
+
+
+@pytest.mark.parametrize("kills", [2, pytest.param(6, marks=pytest.mark.slow)])
+def test_sigkill_of_a_sweep_on_worker_processes_then_resume(tmp_path, reference, kills):
+    out = tmp_path / "killed.h5"
+    counts = _kill_at_random_moments(out, ["--executor", "processes", "--workers", "2"], kills, 48 + kills, reference)
+    _finish_and_compare(out, reference, counts, executor="processes", workers=2)
+
+
+@pytest.mark.parametrize("kills", [2, pytest.param(6, marks=pytest.mark.slow)])
+def test_sigkill_of_a_sweep_on_a_dask_local_cluster_then_resume(tmp_path, reference, kills):
+    pytest.importorskip("distributed", reason="Dask is an optional extra: pip install 'hopper[dask]'")
+    out = tmp_path / "killed.h5"
+    counts = _kill_at_random_moments(out, ["--executor", "dask", "--workers", "2"], kills, 480 + kills, reference)
+    _finish_and_compare(out, reference, counts, executor="dask", workers=2)
+
+
+# -- a full disk ----------------------------------------------------------------------------------
+
+
+def test_a_sweep_that_fills_its_file_size_limit_keeps_everything_it_finished(tmp_path, reference_path, reference):
+    """`hopper sweep` in a child whose files may not grow past a limit (RLIMIT_FSIZE:
+    a write past it fails with EFBIG, as one past a full disk fails with ENOSPC),
+    set between the size of a one-trial shard and that of the whole archive, so
+    the shards are written and a merge fails part-way.  The sweep ends with one
+    line and exit 2; the archive opens and holds trials of the reference only,
+    no temporary file is left, and a resume without the limit runs only the
+    trials that had not finished and ends identical to the uninterrupted sweep."""
+    import resource
+
+    from test_sweep import _check_partial
+
+    from hopper.archive import append_trials
+
+    ref = open_archive(reference_path)
+    single = 0
+    for k in range(ref.n_trials):  # what one trial's shard weighs
+        probe = tmp_path / f"single{k}.h5"
+        prov = {n: v for n, v in ref.appends[int(ref.trials["append_index"][k])].items() if n != "n_trials"}
+        append_trials(probe, ref.config, [ref.result(k)], prov)
+        single = max(single, probe.stat().st_size)
+        probe.unlink()
+    whole = reference_path.stat().st_size
+    assert single < whole
+    limit = (single + whole) // 2
+
+    def limited() -> None:
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # EFBIG instead of the signal
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+    out = tmp_path / "full.h5"
+    cmd = [*SIM[:-1], "sweep", *SWEEP, "--workers", "1", "--out", str(out)]
+    r = subprocess.run(cmd, preexec_fn=limited, capture_output=True, text=True, timeout=300)
+    lines = [line for line in r.stderr.strip().splitlines() if line.startswith("error:")]
+    assert r.returncode == 2, (r.stdout, r.stderr)
+    assert "Traceback" not in r.stderr + r.stdout
+    assert len(lines) == 1 and "could not write archive" in lines[0] and "File too large" in lines[0], r.stderr
+    _check_partial(out, reference)  # opens; every trial whole and identical
+    assert not list(tmp_path.rglob("*.tmp"))
+    assert open_archive(out).n_trials < 6  # a merge failed part-way
+    _finish_and_compare(out, reference, [len(_finished(out))])
+
+
+def test_a_sim_whose_disk_fills_keeps_the_trials_it_archived(tmp_path, monkeypatch):
+    """The disk fills while `hopper sim` archives its second trial (an injected
+    ENOSPC where the new file is synced): one line, exit 2, the first trial
+    intact, no temporary file and no seed claims left; the next run goes on
+    from there."""
+    import errno
+
+    from typer.testing import CliRunner
+
+    from test_sweep import by_key
+
+    import hopper.archive as archive
+    from hopper.cli.app import app
+
+    out = tmp_path / "c.h5"
+    real_fsync, calls, before = archive._fsync, [], {}
+
+    def filling(path):
+        calls.append(path)
+        if len(calls) == 2:
+            before.update(by_key(out))
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), path)
+        real_fsync(path)
+
+    monkeypatch.setattr(archive, "_fsync", filling)
+    args = ["sim", *TINY, "-w", "2.0", "--trials", "3", "--workers", "1", "--out", str(out)]
+    r = CliRunner().invoke(app, args, env={"COLUMNS": "1000"})
+    errors = [line for line in r.output.splitlines() if line.startswith("error:")]
+    assert r.exit_code == 2 and "Traceback" not in r.output, r.output
+    assert len(errors) == 1 and "could not write archive" in errors[0] and "No space left on device" in errors[0]
+    assert by_key(out) == before and sorted(k[2] for k in before) == [0]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c.h5"]
+    monkeypatch.setattr(archive, "_fsync", real_fsync)
+    r = CliRunner().invoke(app, [*args[:-4], "--trials", "2", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    after = by_key(out)
+    assert sorted(k[2] for k in after) == [0, 1, 2] and all(after[k] == v for k, v in before.items())
+
