@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from hopper.archive import ArchiveError, open_archive
 
@@ -245,3 +247,181 @@ def test_a_sim_whose_disk_fills_keeps_the_trials_it_archived(tmp_path, monkeypat
     after = by_key(out)
     assert sorted(k[2] for k in after) == [0, 1, 2] and all(after[k] == v for k, v in before.items())
 
+
+# -- damaged bytes: one clear error, never a wrong number -----------------------------------------
+
+class Pristine:
+    """A small archive's bytes, every value read from it, and what `hopper info`
+    prints for it (a short repr: hypothesis prints its arguments)."""
+
+    def __init__(self, data: bytes, values: dict, info: str):
+        self.data, self.values, self.info = data, values, info
+
+    def __repr__(self) -> str:
+        return f"<archive of {len(self.data)} bytes>"
+
+
+def _info(path: Path) -> tuple[int, str]:
+    from typer.testing import CliRunner
+
+    from hopper.cli.app import app
+
+    r = CliRunner().invoke(app, ["info", str(path)], env={"COLUMNS": "1000"})
+    assert r.exception is None or isinstance(r.exception, SystemExit), repr(r.exception)
+    assert "Traceback" not in r.output
+    return r.exit_code, r.output.replace(str(path), "ARCHIVE")
+
+
+@pytest.fixture(scope="module")
+def small_archive(tmp_path_factory) -> Pristine:
+    """13 appends (more links than a group keeps compactly: /hopper/appends has
+    dense storage) of 40-particle trials, one with frames."""
+    from test_archive import CONFIG, PROVENANCE, make_result, with_frames
+
+    from hopper.archive import append_trials
+
+    path = tmp_path_factory.mktemp("damaged") / "small.h5"
+    rng = np.random.default_rng(48)
+    for s in range(12):
+        append_trials(path, CONFIG, [make_result(rng, s, 1.6 if s % 2 else 2.4)], {**PROVENANCE, "append": s})
+    append_trials(path, CONFIG, [with_frames(make_result(rng, 12), rng, 6)], PROVENANCE)
+    code, info = _info(path)
+    assert code == 0
+    return Pristine(path.read_bytes(), _everything(open_archive(path)), info)
+
+
+def _everything(c) -> dict:
+    """Every value an archive gives: tables, ragged arrays, texts, and each trial's
+    frames (read from the file on demand)."""
+    out = {
+        "config_json": c.config_json, "provenance": c.provenance, "appends": c.appends, "creator": c.creator,
+        "author": c.author, "schema": c.schema_version,
+        **{f"trials/{k}": v for k, v in c.trials.items()},
+        **{f"ragged/{k}": v for k, v in c.ragged.items()},
+    }  # fmt: skip
+    for k in range(c.n_trials):
+        positions, steps = c.frames(k)
+        out[f"frames/{k}"], out[f"frame_steps/{k}"] = positions, steps
+    return out
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, np.ndarray):
+        return isinstance(b, np.ndarray) and a.dtype == b.dtype and a.shape == b.shape and np.array_equal(
+            a, b, equal_nan=a.dtype.kind in "fc"
+        )
+    return a == b
+
+
+damage = st.one_of(
+    st.tuples(st.just("flip"), st.lists(st.tuples(st.floats(0, 1, exclude_max=True), st.integers(1, 255)), min_size=1, max_size=8)),
+    st.tuples(st.just("truncate"), st.floats(0, 1, exclude_max=True)),
+    st.tuples(st.just("overwrite"), st.floats(0, 1, exclude_max=True), st.binary(min_size=1, max_size=64)),
+)
+
+
+def _damaged(data: bytes, how) -> bytes:
+    buf = bytearray(data)
+    if how[0] == "flip":
+        for where, mask in how[1]:
+            buf[int(where * len(buf))] ^= mask
+    elif how[0] == "truncate":
+        del buf[int(how[1] * len(buf)):]
+    else:
+        at = int(how[1] * len(buf))
+        buf[at : at + len(how[2])] = how[2][: len(buf) - at]
+    return bytes(buf)
+
+
+def _check_damaged(tmp_path: Path, pristine: Pristine, how, cli: bool = True) -> str:
+    """Read a damaged copy: an ArchiveError of one line, or every value equal to
+    the original's.  `hopper info` on it: one error line and exit 2, or exit 0
+    and what it prints for the original (it reads no frames, so it may pass where
+    reading the frames fails), never a traceback.  Returns 'detected' or 'harmless'."""
+    probe = tmp_path / "probe.h5"
+    probe.write_bytes(_damaged(pristine.data, how))
+    try:
+        got = _everything(open_archive(probe))
+    except ArchiveError as exc:
+        assert "\n" not in str(exc)
+        verdict = "detected"
+    else:
+        assert got.keys() == pristine.values.keys()
+        wrong = [k for k in pristine.values if not _same(pristine.values[k], got[k])]
+        assert not wrong, f"{how}: read without an error but differs in {wrong[:5]}"
+        verdict = "harmless"
+    if cli:
+        code, output = _info(probe)
+        lines = [line for line in output.strip().splitlines() if line.strip()]
+        assert (code == 2 and len(lines) == 1 and lines[0].startswith("error: ")) or (
+            code == 0 and output == pristine.info
+        ), (how, output)
+    return verdict
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(how=damage)
+def test_damaged_bytes_give_one_clear_error_never_a_wrong_number(tmp_path, small_archive, how):
+    _check_damaged(tmp_path, small_archive, how)
+
+
+@pytest.mark.slow
+@settings(max_examples=3000, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(how=damage)
+def test_damaged_bytes_give_one_clear_error_never_a_wrong_number_at_length(tmp_path, small_archive, how):
+    _check_damaged(tmp_path, small_archive, how)
+
+
+def test_damage_anywhere_is_mostly_detected(tmp_path, small_archive):
+    """Single flipped bytes at 150 evenly spaced offsets: each is detected or
+    harmless (read as above), and most are detected (the bytes that do not matter
+    are padding and unused space)."""
+    verdicts = [_check_damaged(tmp_path, small_archive, ("flip", [(i / 150, 0xFF)]), cli=False) for i in range(150)]
+    assert verdicts.count("detected") > 0.6 * len(verdicts)
+
+
+# -- a CUDA launch killed mid-run (run on a GPU machine) ----------------------------------------
+
+
+def _has_cuda() -> bool:
+    import warp as wp
+
+    wp.init()
+    return wp.is_cuda_available()
+
+
+@pytest.mark.cuda
+@pytest.mark.skipif(not _has_cuda(), reason="needs a CUDA device")
+def test_a_cuda_sweep_killed_mid_launch_keeps_every_archived_trial(tmp_path):
+    """One CUDA launch of 32 trials (100 particles, g = 0.02: about a minute), its
+    trials archived to a shard as they end; SIGKILL the sweep's process group at
+    a random moment after the first trials reached the shard.  Every trial in the
+    archive or its shards then is whole and is in the finished campaign unchanged;
+    the resume (continuing the running trials from their checkpoints) completes
+    it, and `hopper verify` replays trials bit for bit on this GPU."""
+    from test_sweep import by_key
+
+    from hopper.sweep import list_shards, shard_folder
+
+    out = tmp_path / "gpu.h5"
+    cmd = [*SIM[:-1], "sweep", "--particles", "100", "--half-width", "10", "--solver", "lagged", "-w", "1.0,3.0",
+           "-g", "0.02", "--trials", "16", "--device", "cuda", "--out", str(out), "--resume"]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.monotonic() + 900
+    while not list_shards(shard_folder(out)) and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.1)
+    time.sleep(float(np.random.default_rng().uniform(0.0, 20.0)))
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    before = by_key(out) if out.exists() else {}
+    for shard in list_shards(shard_folder(out)):
+        before.update(by_key(shard))  # each opens: every trial in it is whole
+    assert before, "nothing reached the archive or a shard before the kill"
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=1800)
+    assert r.returncode == 0, r.stdout + r.stderr
+    after = by_key(out)
+    assert len(after) == 32 and not shard_folder(out).exists()
+    assert all(after[key] == value for key, value in before.items())  # what was archived survived, unchanged
+    r = subprocess.run([*SIM[:-1], "verify", str(out), "--trial", "0", "-k", "-1"], capture_output=True, text=True, timeout=1800)
+    assert r.returncode == 0, r.stdout + r.stderr
