@@ -10,6 +10,7 @@ import typer
 
 from hopper.archive import ArchiveError, Campaign, open_archive
 from hopper.cli.common import UserError, console, fail
+from hopper.outputs import check_output_file
 from hopper.outcomes import CLOGGED
 from hopper.scene import HopperGeometry
 
@@ -21,7 +22,7 @@ def show(
     trial: int = typer.Option(..., "--trial", "-k", help="Trial index, 0 to n_trials - 1 (see hopper info)."),
     out: Path | None = typer.Option(
         None, "--out", "-o",
-        help="Output PNG (a PDF is written beside it); default FILESTEM_trialK.png here. "
+        help="Output PNG or PDF (the other is written beside it); default FILESTEM_trialK.png here. "
         "With --movie: a .gif or .mp4 (needs ffmpeg); default FILESTEM_trialK.gif.",
     ),
     movie: bool = typer.Option(
@@ -32,25 +33,32 @@ def show(
     """Draw the hopper walls and the particles at the end of a trial, the clogging
     arch highlighted and contact forces as lines whose width follows the force;
     writes a PNG and a PDF."""
+    from hopper.config import ConfigError
+    from hopper.outputs import os_error_text
+
     try:
         campaign = open_archive(file)
         written = show_trial(campaign, trial, out, movie, forces)
-    except (ArchiveError, UserError) as exc:
+    except (ArchiveError, ConfigError, UserError) as exc:
         raise fail(str(exc)) from None
+    except OSError as exc:
+        raise fail(os_error_text(exc)) from None
     console.print("wrote " + " and ".join(str(p) for p in written), highlight=False)
 
 
 def show_trial(campaign: Campaign, k: int, out: Path | None, movie: bool = False, forces: bool = True) -> list[Path]:
     """Render trial k of a loaded campaign; return the files written.
 
-    Raises UserError for a trial index out of range, or for --movie on a trial
-    without frames.  When the archive stores no arch for a clogged trial (an
+    Raises UserError for a trial index out of range, a picture's `out` of
+    another suffix than .png or .pdf, or for --movie on a trial without frames; OutputPathError for an output that cannot be written.  When the archive stores no arch for a clogged trial (an
     archive written before arches were stored), the arch is found anew from the
     final state.
     """
     from hopper.arch import arch_indices
     from hopper.render import save_trial_picture
 
+    if not movie and out is not None and out.suffix.lower() not in (".png", ".pdf"):
+        raise UserError(f"--out {out}: the picture is written as PNG and PDF; give a name ending in .png or .pdf")
     n = campaign.n_trials
     if not 0 <= k < n:
         raise UserError(f"trial {k} is out of range: {campaign.path} holds {n} trial(s), 0 to {n - 1}")
@@ -77,6 +85,7 @@ def show_trial(campaign: Campaign, k: int, out: Path | None, movie: bool = False
         f"seed {int(campaign.trials['seed'][k])}, {len(ids)} particles left, arch size {len(arch)}{note}"
     )
     target = out if out is not None else Path(f"{Path(campaign.path).stem}_trial{k}.png")
+    check_output_file(target, "--out")
     return list(save_trial_picture(target, geometry, positions, radii, arch, title, forces, cfg.physics.wall_law))
 
 
@@ -106,6 +115,7 @@ def show_movie(campaign: Campaign, k: int, out: Path | None) -> Path:
         f"seed {int(campaign.trials['seed'][k])}"
     )
     target = out if out is not None else Path(f"{Path(campaign.path).stem}_trial{k}.gif")
+    check_output_file(target, "--out")
     try:
         return render_movie(
             positions, campaign.frame_radii(k), HopperGeometry.from_scene(cfg.scene), target, labels=labels, title=title

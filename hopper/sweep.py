@@ -768,19 +768,31 @@ def _device_kind(device: str) -> str:
 
 
 def write_checkpoint(path: str | os.PathLike, config_json: str, device: str, saved: dict[str, np.ndarray]) -> None:
-    """Save a :meth:`Simulation.checkpoint` atomically (temporary file, rename)."""
+    """Save a :meth:`Simulation.checkpoint` atomically (temporary file, rename).
+    Built in memory and written in one plain write, like an archive (a full disk
+    is an OSError there, which HDF5 never sees; hopper/archive.py)."""
+    import io
+
     import h5py
 
     from hopper.campaign import git_commit
 
     path = os.fspath(path)
     tmp = path + ".tmp"
-    with h5py.File(tmp, "w") as f:
+    image = io.BytesIO()
+    with h5py.File(image, "w") as f:
         f.attrs.update(checkpoint_version=CHECKPOINT_VERSION, config_json=config_json, device_kind=_device_kind(device),
                        device=device, git_commit=git_commit())  # fmt: skip
         for name, values in saved.items():
             f.create_dataset(name, data=values, compression="gzip", compression_opts=1, shuffle=True)
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as out:
+            out.write(image.getbuffer())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.remove(tmp)
+        raise
 
 
 def list_checkpoints(folder: Path) -> list[Path]:
@@ -884,21 +896,24 @@ def _fsync_dir(folder: str) -> None:
 @contextlib.contextmanager
 def _locked(folder: Path, archive: Path) -> Iterator[None]:
     """Hold an exclusive lock on FOLDER/sweep.lock for the sweep (released by the
-    kernel if the process dies)."""
-    lock = folder / "sweep.lock"
-    fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
-    try:
-        try:
-            import fcntl
+    kernel if the process dies), creating the folder; if the sweep leaves nothing
+    else there (it was refused, or stopped before writing), the lock and the
+    folder go too."""
+    from hopper.locks import hold
 
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise SweepError(f"another hopper sweep is writing {archive} (it holds {lock}); wait for it to end") from None
-        except (ImportError, OSError):
-            pass  # no flock on this filesystem: run unlocked
+    lock = folder / "sweep.lock"
+
+    def busy() -> SweepError:
+        return SweepError(f"another hopper sweep is writing {archive} (it holds {lock}); wait for it to end")
+
+    def unused() -> bool:
+        try:
+            return all(p.name == lock.name for p in folder.iterdir())
+        except FileNotFoundError:  # the sweep removed it when everything was merged
+            return False
+
+    with hold(lock, blocking=False, busy=busy, remove_if=unused):
         yield
-    finally:
-        os.close(fd)
 
 
 # -- executors ----------------------------------------------------------------
@@ -1095,7 +1110,7 @@ def _client_provenance(device: str, precision: str, command_line: str) -> dict[s
 
 
 def _check_resumable(plan: CampaignPlan, spec: SweepSpec, resume: bool, shards: list[Path]) -> None:
-    from hopper.archive import open_archive
+    from hopper.archive import append_trials, open_archive
 
     path = plan.path
     if not path.exists():
@@ -1104,6 +1119,7 @@ def _check_resumable(plan: CampaignPlan, spec: SweepSpec, resume: bool, shards: 
         return
     if not resume:
         raise SweepError(f"{path} exists; pass --resume to continue its sweep, or choose another --out")
+    append_trials(path, plan.config, [], {})  # the configuration must match (nothing is written)
     campaign = open_archive(path)
     for prov in campaign.appends:
         if "sweep_campaign_seed" not in prov:
@@ -1116,6 +1132,18 @@ def _check_resumable(plan: CampaignPlan, spec: SweepSpec, resume: bool, shards: 
                 "would add other trials: use the same seed or another --out"
             )
         break
+
+
+def check_outputs(plans: Sequence[CampaignPlan], shard_root: str | os.PathLike | None = None) -> None:
+    """Refuse, before anything runs, archives and shard folders that cannot be
+    written (:mod:`hopper.outputs`): a missing folder, a file or /proc where a
+    folder should be, a folder where the archive should be."""
+    from hopper.outputs import check_output_file, check_output_folder
+
+    for plan in plans:
+        check_output_file(plan.path, "--out")
+    if shard_root is not None:
+        check_output_folder(shard_root, "--shard-dir")
 
 
 def run_sweep(
@@ -1163,11 +1191,7 @@ def run_sweep(
     if executor == "dask":
         _import_dask()
     plans = plan_campaigns(spec)
-    for plan in plans:
-        if not plan.path.parent.is_dir():
-            raise SweepError(f"the folder of {plan.path} does not exist")
-    if shard_root is not None and not Path(shard_root).is_dir():
-        raise SweepError(f"shard folder {shard_root} does not exist")
+    check_outputs(plans, shard_root)
 
     t0 = time.perf_counter()
     summary = SweepSummary(executor=executor + (f" ({scheduler})" if scheduler else ""))
@@ -1178,7 +1202,6 @@ def run_sweep(
     with contextlib.ExitStack() as stack:
         client = stack.enter_context(_dask_client(workers, scheduler, connect_timeout)) if executor == "dask" else None
         for plan, folder in zip(plans, folders):
-            folder.mkdir(exist_ok=True)
             stack.enter_context(_locked(folder, plan.path))
         outcomes: list[CampaignOutcome] = []
         present_sets: list[set] = []  # each archive's trial keys, kept up to date by the merges
