@@ -16,6 +16,13 @@ copied); campaign files stay small unless their trials stored frames (schema 1.1
 Reading (:func:`open_archive`) validates the file and loads it into memory, except
 the frames' positions, which :meth:`Campaign.frames` reads on demand; every error
 is an :class:`ArchiveError` with a one-line message.
+
+Frames (schema 1.2) are H5MD 1.1 time series, one particles group per trial with
+frames: ``/particles/trial_<k>/position/{value,step,time}`` (k: the trial's row in
+``/trials``, six digits or more), its ``box`` and the ``radius`` of every particle,
+so that H5MD readers (pyh5md) find a trajectory.  Files of schema 1.1 kept frames
+in flat datasets, ``/particles/frames/*``; those still read, and a 1.1 file
+upgraded by an append keeps its old trials' frames there.
 """
 
 from __future__ import annotations
@@ -39,11 +46,15 @@ from hopper.outcomes import CLOGGED, DRAINED, TIMEOUT, UNSTABLE, TrialResult
 from hopper.scene import initial_state
 from hopper.seeds import SeedCoverage, leading_mask, seed_coverage
 
-SCHEMA_VERSION = (1, 1)
+SCHEMA_VERSION = (1, 2)
 """(major, minor) of the layout written here.  Readers refuse another major
 version; a newer minor version only adds to the layout and reads fine.
-1.1 added the frames (:data:`FRAME_COLUMNS`, ``/particles/frames``); a 1.0 file
-reads as if no trial had frames, and the first append to it upgrades it to 1.1."""
+1.1 added the frames (:data:`FRAME_COLUMNS`, ``/particles/frames``); 1.2 the
+frames as H5MD time series (:data:`TRAJECTORY_COLUMNS`, ``/particles/trial_<k>``),
+which is where it writes new trials' frames (their 1.1 columns say: no frames, so
+a 1.1 reader reads a 1.2 file, without its trajectories).  An older file reads as
+if its trials had no frames of the newer layouts, and the first append to it
+upgrades it to 1.2."""
 
 H5MD_VERSION = (1, 1)
 
@@ -88,8 +99,24 @@ FRAME_COLUMNS: dict[str, tuple[str, str]] = {
     "frame_radii_offset": ("<i8", "first row of the trial in /particles/frames/radius "
                                   "(n_particles rows if n_frames > 0, else none)"),
 }
-"""Per-trial columns of ``/trials`` added by schema 1.1 (frames): name -> (dtype,
-description).  Reading a 1.0 file fills them with 0."""
+"""Per-trial columns of ``/trials`` added by schema 1.1 (frames in the flat 1.1
+layout): name -> (dtype, description).  Reading a 1.0 file fills them with 0.
+Schema 1.2 writes no frames there (``n_frames`` = 0 on disk for its trials)."""
+
+TRAJECTORY_COLUMNS: dict[str, tuple[str, str]] = {
+    "trajectory_frames": ("<i4", "frames in /particles/trial_<row>/position, an H5MD time series "
+                                 "(0: none; hopper sim --save-every)"),
+}
+"""Per-trial columns of ``/trials`` added by schema 1.2 (frames as H5MD time
+series): name -> (dtype, description).  Reading an older file fills them with 0."""
+
+TRAJECTORY_PREFIX = "particles/trial_"
+"""Trial k's H5MD particles group is ``TRAJECTORY_PREFIX + f"{k:06d}"``."""
+
+
+def trajectory_group(k: int) -> str:
+    """HDF5 path of the H5MD particles group holding trial k's frames (schema 1.2)."""
+    return f"{TRAJECTORY_PREFIX}{k:06d}"
 
 
 @dataclass(frozen=True)
@@ -143,6 +170,8 @@ _RAGGED = (
             "configuration and seed when archived)", gate_column="n_frames", since_minor=1),
 )
 _RAGGED_BY_PATH = {spec.path: spec for spec in _RAGGED}
+_COLUMNS = {**TRIAL_COLUMNS, **INDEX_COLUMNS, **FRAME_COLUMNS, **TRAJECTORY_COLUMNS}
+"""Every /trials column this hopper writes."""
 _FRAME_RADII = "particles/frames/radius"
 _PARTICLE_GROUPS = ("particles/final", "particles/arch", "particles/frames")
 _POSITION_CHUNK_BYTES = 1 << 18  # target chunk size of /particles/frames/position
@@ -157,6 +186,18 @@ class ArchiveError(Exception):
 
 
 # -- reading ------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Trajectory:
+    """What :func:`open_archive` loads of one trial's H5MD time series."""
+
+    steps: np.ndarray
+    """(n_frames,) int64: the trial's step count at each frame, settling included."""
+    times: np.ndarray
+    """(n_frames,) float64 [b<R>/F0]: step x dt."""
+    radii: np.ndarray
+    """(n_particles,) float64 [<R>]."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -178,8 +219,11 @@ class Campaign:
         author: H5MD author name.
         trials: the per-trial table, one 1-D array of length ``n_trials`` per
             column (:data:`TRIAL_COLUMNS`, :data:`INDEX_COLUMNS`,
-            :data:`FRAME_COLUMNS` (all 0 for a schema 1.0 file) and any column a
-            newer minor version added); ``outcome`` is decoded to str (``<U8``).
+            :data:`FRAME_COLUMNS` (all 0 for a schema 1.0 file),
+            :data:`TRAJECTORY_COLUMNS` (all 0 before 1.2) and any column a newer
+            minor version added); ``outcome`` is decoded to str (``<U8``).
+            Here ``n_frames`` counts the trial's frames in either layout (on
+            disk, ``/trials/n_frames`` counts those of the 1.1 layout only).
     """
 
     path: str
@@ -194,6 +238,9 @@ class Campaign:
     ragged: dict[str, np.ndarray] = field(repr=False)
     """Flat ragged datasets by HDF5 path (e.g. ``observables/exit_times``), all but
     ``particles/frames/position`` (see :meth:`frames`)."""
+    trajectories: dict[int, "_Trajectory"] = field(default_factory=dict, repr=False)
+    """Trial row -> steps, times and radii of its H5MD time series (schema 1.2);
+    the positions are read by :meth:`frames`."""
 
     @property
     def n_trials(self) -> int:
@@ -237,6 +284,8 @@ class Campaign:
         The positions are read from the file now (``self.path``), not at open.
         """
         k = range(self.n_trials)[k]
+        if k in self.trajectories:
+            return self._trajectory_positions(k), self.trajectories[k].steps.copy()
         steps = self._rows(k, "particles/frames/step")
         n_particles = int(self.trials["n_particles"][k])
         if len(steps) == 0:
@@ -260,11 +309,43 @@ class Campaign:
             raise ArchiveError(f"archive {self.path} is corrupted: {_one_line(exc)}") from exc
         return positions.astype(np.float32, copy=False), steps
 
+    def _trajectory_positions(self, k: int) -> np.ndarray:
+        """Trial k's ``position/value`` (n_frames, n_particles, 2) float32, read now."""
+        group, steps = trajectory_group(k), self.trajectories[k].steps
+        try:
+            with h5py.File(self.path, "r") as f:
+                element = f.get(f"{group}/position")
+                if (
+                    not isinstance(element, h5py.Group)
+                    or len(f["trials/seed"]) <= k
+                    or int(f["trials/seed"][k]) != int(self.trials["seed"][k])
+                    or not np.array_equal(element["step"][...], steps)
+                ):
+                    raise ArchiveError(f"archive {self.path} changed since it was opened; open it again")
+                positions = element["value"][...]
+        except ArchiveError:
+            raise
+        except (OSError, RuntimeError, KeyError, ValueError) as exc:
+            raise ArchiveError(f"archive {self.path} is corrupted: {_one_line(exc)}") from exc
+        return positions.astype(np.float32, copy=False)
+
     def frame_radii(self, k: int) -> np.ndarray:
         """(n_particles,) float64 [<R>]: radius of every particle id of trial k,
         stored with its frames (the rows of :meth:`frames`); empty when the trial
         stored no frames."""
+        k = range(self.n_trials)[k]
+        if k in self.trajectories:
+            return self.trajectories[k].radii.copy()
         return self._rows(k, _FRAME_RADII)
+
+    def frame_times(self, k: int) -> np.ndarray:
+        """(n_frames,) float64 [b<R>/F0]: simulated time of each of trial k's frames
+        since the trial started, settling included (step x ``numerics.dt``; the exit
+        opened at ``t_settle``); empty when the trial stored no frames."""
+        k = range(self.n_trials)[k]
+        if k in self.trajectories:
+            return self.trajectories[k].times.copy()
+        return self._rows(k, "particles/frames/step") * float(self.config_of(k).numerics.dt)
 
     def config_of(self, k: int) -> SimConfig:
         """The full configuration trial k ran with (base config at its condition)."""
@@ -458,7 +539,8 @@ def _read(f: h5py.File, path: str) -> Campaign:
             raise ArchiveError(f"archive {path} is missing the required group /{group}")
     if "config_json" not in hopper.attrs:
         raise ArchiveError(f"archive {path} is missing the required attribute /hopper config_json")
-    required_columns = (*TRIAL_COLUMNS, *INDEX_COLUMNS, *(FRAME_COLUMNS if minor >= 1 else ()))
+    required_columns = (*TRIAL_COLUMNS, *INDEX_COLUMNS, *(FRAME_COLUMNS if minor >= 1 else ()),
+                        *(TRAJECTORY_COLUMNS if minor >= 2 else ()))
     for name in required_columns:
         if not isinstance(f["trials"].get(name), h5py.Dataset):
             raise ArchiveError(f"archive {path} is missing the required dataset /trials/{name}")
@@ -481,10 +563,10 @@ def _read(f: h5py.File, path: str) -> Campaign:
     if len(lengths) != 1:
         raise ArchiveError(f"archive {path} is inconsistent: /trials columns differ in length")
     trials["outcome"] = trials["outcome"].astype("U8")
-    if minor < 1:  # schema 1.0: no frames
-        n_trials = lengths.pop()
-        for name, (dtype, _) in FRAME_COLUMNS.items():
-            trials[name] = np.zeros(n_trials, dtype=dtype)
+    n_trials = lengths.pop()
+    older = {**(FRAME_COLUMNS if minor < 1 else {}), **(TRAJECTORY_COLUMNS if minor < 2 else {})}
+    for name, (dtype, _) in older.items():  # frames of a layout the file predates: none
+        trials[name] = np.zeros(n_trials, dtype=dtype)
 
     n_particles = config.scene.n_particles
     ragged: dict[str, np.ndarray] = {}
@@ -506,6 +588,8 @@ def _read(f: h5py.File, path: str) -> Campaign:
             raise ArchiveError(f"archive {path} is inconsistent: /trials/{spec.offset_column} points past /{spec.path}")
     if shapes["particles/frames/position"][0] != shapes["particles/frames/step"][0]:
         raise ArchiveError(f"archive {path} is inconsistent: /particles/frames/position and /step differ in length")
+    trajectories = _read_trajectories(f, path, trials, n_particles)
+    trials["n_frames"] = trials["n_frames"] + trials["trajectory_frames"]  # either layout
 
     appends = [_attrs_to_dict(f["hopper/appends"][name].attrs) for name in sorted(f["hopper/appends"])]
     creator = f["h5md/creator"].attrs
@@ -521,7 +605,32 @@ def _read(f: h5py.File, path: str) -> Campaign:
         author=str(_attr_to_python(f["h5md/author"].attrs.get("name", ""))),
         trials=trials,
         ragged=ragged,
+        trajectories=trajectories,
     )
+
+
+def _read_trajectories(f: h5py.File, path: str, trials: dict[str, np.ndarray], n_particles: int) -> dict[int, _Trajectory]:
+    """Steps, times and radii of every trial's H5MD time series, checked against
+    ``/trials/trajectory_frames`` (the positions are read on demand)."""
+    out: dict[int, _Trajectory] = {}
+    for k in np.flatnonzero(trials["trajectory_frames"]).tolist():
+        n_frames, group = int(trials["trajectory_frames"][k]), trajectory_group(k)
+        if n_frames < 0 or int(trials["n_frames"][k]) != 0:
+            raise ArchiveError(f"archive {path} is inconsistent: /trials/trajectory_frames[{k}] = {n_frames}")
+        expected = {"position/value": (n_frames, n_particles, 2), "position/step": (n_frames,),
+                    "position/time": (n_frames,), "radius": (n_particles,)}
+        for name, shape in expected.items():
+            ds = f.get(f"{group}/{name}")
+            if not isinstance(ds, h5py.Dataset):
+                raise ArchiveError(f"archive {path} is missing the required dataset /{group}/{name}")
+            if ds.shape != shape:
+                raise ArchiveError(f"archive {path} is inconsistent: /{group}/{name} has shape {ds.shape}, expected {shape}")
+        out[k] = _Trajectory(
+            steps=f[f"{group}/position/step"][...].astype(np.int64, copy=False),
+            times=f[f"{group}/position/time"][...].astype(np.float64, copy=False),
+            radii=f[f"{group}/radius"][...].astype(np.float64, copy=False),
+        )
+    return out
 
 
 def _config_from_json(text: str, lenient: bool) -> SimConfig:
@@ -570,9 +679,11 @@ def append_trials(
 
     Nothing is written unless every check passes; the write itself is atomic
     (module docstring).  Appending an empty list to an existing file only checks
-    the configuration.  Appending trials to a schema 1.0 file upgrades it to 1.1
-    (empty frames for the trials already there); that append's
-    ``/hopper/appends`` entry records ``schema_upgrade = "1.0 -> 1.1"``.
+    the configuration.  Appending trials to a file of an older schema (1.0, 1.1)
+    upgrades it to 1.2 (the new columns 0 for the trials already there, whose
+    frames, if any, stay where they are); that append's ``/hopper/appends`` entry
+    records e.g. ``schema_upgrade = "1.1 -> 1.2"``.  A result's frames are written
+    as an H5MD time series, ``/particles/trial_<row>`` (module docstring).
     """
     path = os.fspath(path)
     results = list(results)
@@ -606,7 +717,7 @@ def append_trials(
                 if not exists:
                     _create_layout(f, config, provenance)
                 elif campaign.schema_version[1] < SCHEMA_VERSION[1]:
-                    _upgrade_layout(f, config, campaign.n_trials)
+                    _upgrade_layout(f, config, campaign.n_trials, campaign.schema_version[1])
                     extra["schema_upgrade"] = (
                         f"{campaign.schema_version[0]}.{campaign.schema_version[1]} -> "
                         f"{SCHEMA_VERSION[0]}.{SCHEMA_VERSION[1]}"
@@ -722,20 +833,21 @@ def _create_layout(f: h5py.File, config: SimConfig, provenance: dict[str, Any]) 
         _set_attrs(_group(parameters, group_name) if group_name else parameters, {attr: value})
 
     trials = _group(f, "trials")
-    for name, (dtype, description) in {**TRIAL_COLUMNS, **INDEX_COLUMNS, **FRAME_COLUMNS}.items():
+    for name, (dtype, description) in _COLUMNS.items():
         ds = _create_resizable(trials, name, dtype, (), _TRIAL_CHUNK_ROWS)
         _set_attrs(ds, {"description": description})
     _create_ragged(f, _RAGGED, config.scene.n_particles)
 
 
-def _upgrade_layout(f: h5py.File, config: SimConfig, n_trials: int) -> None:
-    """Turn a schema 1.0 file (open for writing) into 1.1: the frame columns,
-    0 for the trials already there, and the empty frame datasets."""
-    for name, (dtype, description) in FRAME_COLUMNS.items():
+def _upgrade_layout(f: h5py.File, config: SimConfig, n_trials: int, minor: int) -> None:
+    """Turn a file of schema 1.``minor`` (open for writing) into the current one:
+    the columns it lacks, 0 for the trials already there, and the empty datasets."""
+    added = {**(FRAME_COLUMNS if minor < 1 else {}), **(TRAJECTORY_COLUMNS if minor < 2 else {})}
+    for name, (dtype, description) in added.items():
         ds = _create_resizable(f["trials"], name, dtype, (), _TRIAL_CHUNK_ROWS)
         _set_attrs(ds, {"description": description})
         _extend(ds, np.zeros(n_trials, dtype=dtype))
-    _create_ragged(f, [spec for spec in _RAGGED if spec.since_minor > 0], config.scene.n_particles)
+    _create_ragged(f, [spec for spec in _RAGGED if spec.since_minor > minor], config.scene.n_particles)
     f["hopper"].attrs["schema_version"] = np.array(SCHEMA_VERSION, dtype="<i4")
 
 
@@ -810,9 +922,11 @@ def _write_trials(
 
     n_particles = int(config.scene.n_particles)
     offsets = {spec.offset_column: f[spec.path].shape[0] for spec in _RAGGED}
-    columns: dict[str, list] = {name: [] for name in (*TRIAL_COLUMNS, *INDEX_COLUMNS, *FRAME_COLUMNS)}
-    for r, radii in zip(results, frame_radii):
-        n_frames = 0 if radii is None else len(r.frame_steps)
+    columns: dict[str, list] = {name: [] for name in _COLUMNS}
+    first_row = f["trials/seed"].shape[0]
+    for row_index, (r, radii) in enumerate(zip(results, frame_radii), start=first_row):
+        if radii is not None:
+            _write_trajectory(f, trajectory_group(row_index), config, r, radii, row_index)
         row = {
             "seed": r.seed, "w_over_d": r.w_over_d, "g": r.g, "n_particles": r.n_particles,
             "outcome": r.outcome.encode("ascii"), "n_remaining": r.n_remaining, "n_exited": r.n_exited,
@@ -822,32 +936,80 @@ def _write_trials(
             "exit_times_offset": offsets["exit_times_offset"],
             "final_offset": offsets["final_offset"],
             "arch_offset": offsets["arch_offset"],
-            "n_frames": n_frames,
+            "n_frames": 0,  # the 1.1 layout's; this writer's frames are H5MD time series
             "frames_offset": offsets["frames_offset"],
             "frame_radii_offset": offsets["frame_radii_offset"],
+            "trajectory_frames": 0 if radii is None else len(r.frame_steps),
         }
         for name, value in row.items():
             columns[name].append(value)
         offsets["exit_times_offset"] += r.n_particles
         offsets["final_offset"] += r.n_remaining
         offsets["arch_offset"] += r.arch_size
-        offsets["frames_offset"] += n_frames
-        offsets["frame_radii_offset"] += 0 if radii is None else r.n_particles
-    for name, (dtype, _) in {**TRIAL_COLUMNS, **INDEX_COLUMNS, **FRAME_COLUMNS}.items():
+    for name, (dtype, _) in _COLUMNS.items():
         _extend(f["trials"][name], np.asarray(columns[name], dtype=dtype))
 
     for spec in _RAGGED:
+        if spec.since_minor >= 1:  # the 1.1 frames: not written any more
+            continue
         row_shape = spec.shape_of_row(n_particles)
-        parts = []
-        for r, radii in zip(results, frame_radii):
-            if spec.path == _FRAME_RADII:
-                rows = np.zeros(0) if radii is None else radii
-            elif spec.since_minor >= 1 and radii is None:  # no frames: nothing stored
-                continue
-            else:
-                rows = getattr(r, spec.result_field)
-            parts.append(np.asarray(rows, dtype=spec.dtype).reshape((-1, *row_shape)))
+        parts = [np.asarray(getattr(r, spec.result_field), dtype=spec.dtype).reshape((-1, *row_shape)) for r in results]
         _extend(f[spec.path], np.concatenate([np.empty((0, *row_shape), spec.dtype), *parts]))
+
+
+def _write_trajectory(f: h5py.File, group_path: str, config: SimConfig, r: TrialResult, radii: np.ndarray, row: int) -> None:
+    """Trial ``row``'s frames as an H5MD 1.1 particles group: ``box``, the
+    time-dependent element ``position/{value,step,time}`` and the fixed ``radius``."""
+    cfg = config.with_condition(r.w_over_d, r.g)
+    positions = np.asarray(r.frames, dtype=np.float32).reshape(-1, r.n_particles, 2)
+    steps = np.asarray(r.frame_steps, dtype=np.int64)
+    group = _group(f, group_path)
+    _set_attrs(group, {
+        "description": "frames of one trial (hopper sim --save-every): an H5MD particles group",
+        "trial": np.int64(row), "seed": np.int64(r.seed), "w_over_d": float(r.w_over_d), "g": float(r.g),
+    })
+    box = _group(group, "box")
+    _set_attrs(box, {"dimension": np.int32(2), "boundary": np.array([b"none", b"none"], dtype="S4")})
+    edges = _fixed(box, "edges", np.asarray(frame_box(positions, radii, cfg.scene), dtype=np.float64))
+    _set_attrs(edges, {"unit": "<R>", "description": "placeholders (boundary none): the sides of the rectangle "
+                       "centred on the origin that holds the walls and every particle of every frame"})
+    element = _group(group, "position")
+    row_bytes = 4 * 2 * r.n_particles
+    chunk_rows = max(1, min(len(steps), _POSITION_CHUNK_BYTES // row_bytes))
+    value = _create_resizable(element, "value", "<f4", (r.n_particles, 2), chunk_rows)
+    _extend(value, positions)
+    _set_attrs(value, {"unit": "<R>", "description": "centres (x, y) of every particle, in id order, at each frame; "
+                       "NaN: the particle had left the computation"})
+    step = _create_resizable(element, "step", "<i8", (), _CHUNK_ROWS)
+    _extend(step, steps)
+    _set_attrs(step, {"description": "the trial's integration step count at each frame, settling included"})
+    time = _create_resizable(element, "time", "<f8", (), _CHUNK_ROWS)
+    _extend(time, steps * float(cfg.numerics.dt))
+    _set_attrs(time, {"unit": "b<R>/F0", "description": "simulated time since the trial started, settling "
+                      "included (step x numerics.dt); the exit opened at /trials/t_settle"})
+    radius = _fixed(group, "radius", np.asarray(radii, dtype=np.float64))
+    _set_attrs(radius, {"unit": "<R>", "description": "radius of every particle, in id order (drawn from the "
+                        "configuration and seed when archived)"})
+
+
+def _fixed(parent: h5py.Group, name: str, data: np.ndarray) -> h5py.Dataset:
+    """A time-independent H5MD element: a chunked, checksummed dataset of ``data``."""
+    return parent.create_dataset(name, data=data, chunks=data.shape, compression="gzip", compression_opts=4,
+                                 shuffle=True, fletcher32=True)
+
+
+def frame_box(positions: np.ndarray, radii: np.ndarray, scene: Scene) -> tuple[float, float]:
+    """(Lx, Ly) [<R>]: the sides of the smallest rectangle centred on the origin
+    that holds every disk of ``positions`` (n_frames, N, 2) with ``radii`` (N,)
+    where finite, the exit and, where there are side walls, the walls x = +-X (the
+    box of an export, and the H5MD box's placeholder edges)."""
+    xy = np.asarray(positions, dtype=np.float64).reshape(-1, len(radii), 2)
+    rim = np.broadcast_to(np.asarray(radii, dtype=np.float64), xy.shape[:2])
+    finite = np.isfinite(xy).all(axis=2)
+    reach_x = np.abs(xy[..., 0])[finite] + rim[finite]
+    reach_y = np.abs(xy[..., 1])[finite] + rim[finite]
+    half_x = max(float(reach_x.max(initial=0.0)), scene.exit_half_width, scene.half_width or 0.0)
+    return 2.0 * half_x, 2.0 * float(reach_y.max(initial=1.0))
 
 
 def _extend(ds: h5py.Dataset, data: np.ndarray) -> None:

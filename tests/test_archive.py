@@ -22,6 +22,7 @@ from hopper.archive import (
     FRAME_COLUMNS,
     INDEX_COLUMNS,
     SCHEMA_VERSION,
+    TRAJECTORY_COLUMNS,
     TRIAL_COLUMNS,
     ArchiveError,
     append_trials,
@@ -102,7 +103,7 @@ def test_round_trip_every_column_and_ragged_array(path):
     assert c.appends == [{**PROVENANCE, "n_trials": len(results)}]
     assert c.creator == {"name": "hopper", "version": "0.1.0"}
     assert c.n_trials == len(results)
-    assert set(c.trials) == set(TRIAL_COLUMNS) | set(INDEX_COLUMNS) | set(FRAME_COLUMNS)
+    assert set(c.trials) == set(TRIAL_COLUMNS) | set(INDEX_COLUMNS) | set(FRAME_COLUMNS) | set(TRAJECTORY_COLUMNS)
     assert c.trials["n_frames"].tolist() == [0] * len(results)
     for k, r in enumerate(results):
         assert_same_result(c.result(k), r)
@@ -128,7 +129,7 @@ def test_layout_readable_with_plain_h5py(path):
         # strings are fixed-length UTF-8: h5py returns bytes
         assert f["h5md/creator"].attrs["name"].decode() == "hopper"
         assert "name" in f["h5md/author"].attrs
-        assert list(f["hopper"].attrs["schema_version"]) == [1, 1] == list(SCHEMA_VERSION)
+        assert list(f["hopper"].attrs["schema_version"]) == [1, 2] == list(SCHEMA_VERSION)
         assert json.loads(f["hopper"].attrs["config_json"]) == CONFIG.to_dict()
         assert f["hopper"].attrs["scene.n_particles"] == N0
         assert f["hopper"].attrs["numerics.integrator"] == b"rk4"
@@ -277,7 +278,8 @@ def test_newer_minor_version_reads_but_is_not_appended(path):
 
 
 @pytest.mark.parametrize("missing", ["trials/n_out", "observables/exit_times", "particles/final/position",
-                                     "trials/n_frames", "particles/frames/position", "particles/frames/radius"])
+                                     "trials/n_frames", "particles/frames/position", "particles/frames/radius",
+                                     "trials/trajectory_frames"])
 def test_missing_required_dataset(path, missing):
     append_trials(path, CONFIG, two_conditions()[:2], PROVENANCE)
     with h5py.File(path, "r+") as f:
@@ -294,7 +296,7 @@ def test_inconsistent_offsets(path):
         open_archive(path)
 
 
-# -- frames (schema 1.1) ------------------------------------------------------
+# -- frames: H5MD time series (schema 1.2), the flat layout of 1.1 --------------
 
 
 def with_frames(r: TrialResult, rng: np.random.Generator, n_frames: int, config: SimConfig = CONFIG) -> TrialResult:
@@ -334,33 +336,59 @@ def test_round_trip_with_and_without_frames(path):
     results[2] = with_frames(results[2], rng, 1)
     results[5] = with_frames(results[5], rng, 12)
     append_trials(path, CONFIG, results[:3], PROVENANCE)
-    append_trials(path, CONFIG, results[3:], PROVENANCE)  # offsets continue across appends
+    append_trials(path, CONFIG, results[3:], PROVENANCE)  # rows (and group names) continue across appends
     c = open_archive(path)
-    assert c.schema_version == SCHEMA_VERSION == (1, 1)
+    assert c.schema_version == SCHEMA_VERSION == (1, 2)
     assert c.trials["n_frames"].tolist() == [7, 0, 1, 0, 0, 12, 0]
+    assert c.trials["trajectory_frames"].tolist() == [7, 0, 1, 0, 0, 12, 0]
     for k, r in enumerate(results):
         assert_same_result(c.result(k), r)
         assert_same_frames(c, k, r)
+        np.testing.assert_array_equal(c.frame_times(k), r.frame_steps * CONFIG.numerics.dt)
     # the radii are those of the trial's seed, every particle id
     cfg = CONFIG.with_condition(results[5].w_over_d, results[5].g)
     np.testing.assert_array_equal(c.frame_radii(5), initial_state(cfg.scene, cfg.protocol.floor_y, results[5].seed)[1])
-    # the recipe of docs/archive.md, with h5py only
+    # the recipe of docs/archive.md, with h5py only: one H5MD particles group per trial with frames
     with h5py.File(path, "r") as f:
-        t = f["trials"]
-        k = 5
-        o, n = t["frames_offset"][k], t["n_frames"][k]
-        np.testing.assert_array_equal(f["particles/frames/position"][o:o + n], results[k].frames)
-        np.testing.assert_array_equal(f["particles/frames/step"][o:o + n], results[k].frame_steps)
-        o = t["frame_radii_offset"][k]
-        np.testing.assert_array_equal(f["particles/frames/radius"][o:o + t["n_particles"][k]][results[k].final_ids],
-                                      results[k].final_radii)
-        for name in ("position", "step", "radius"):
-            ds = f[f"particles/frames/{name}"]
-            assert ds.fletcher32 and ds.compression == "gzip" and ds.shuffle and ds.maxshape[0] is None
-        assert f["particles/frames/position"].dtype == np.float32
-        assert f["particles/frames/position"].shape == (20, N0, 2)
-        assert f["particles/frames/position"].chunks[1:] == (N0, 2)
-        assert f["particles/frames/box"].attrs["dimension"] == 2
+        assert sorted(name for name in f["particles"] if name.startswith("trial_")) == [
+            "trial_000000", "trial_000002", "trial_000005"]
+        g = f["particles/trial_000005"]
+        assert g.attrs["trial"] == 5 and g.attrs["seed"] == results[5].seed
+        np.testing.assert_array_equal(g["position/value"][...], results[5].frames)  # (n_frames, N0, 2), NaN: gone
+        np.testing.assert_array_equal(g["position/step"][...], results[5].frame_steps)
+        np.testing.assert_array_equal(g["position/time"][...], results[5].frame_steps * CONFIG.numerics.dt)
+        np.testing.assert_array_equal(g["radius"][...][results[5].final_ids], results[5].final_radii)
+        assert g["position/value"].attrs["unit"] == b"<R>" and g["position/time"].attrs["unit"] == b"b<R>/F0"
+        for ds in (g["position/value"], g["position/step"], g["position/time"], g["radius"], g["box/edges"]):
+            assert ds.fletcher32 and ds.compression == "gzip" and ds.shuffle
+        assert g["position/value"].dtype == np.float32 and g["position/value"].maxshape == (None, N0, 2)
+        assert g["position/step"].dtype == np.int64 and g["position/time"].dtype == np.float64
+        # H5MD box: 2-D, no boundary; the edges (placeholders) bound every disk, the exit and the side walls
+        assert g["box"].attrs["dimension"] == 2
+        assert [b.decode() for b in g["box"].attrs["boundary"]] == ["none", "none"]
+        lx, ly = g["box/edges"][...]
+        pos, radii = results[5].frames.astype(np.float64), g["radius"][...]
+        reach_x, reach_y = np.abs(pos[..., 0]) + radii, np.abs(pos[..., 1]) + radii
+        assert lx / 2 == pytest.approx(max(np.nanmax(reach_x), CONFIG.scene.half_width))
+        assert ly / 2 == pytest.approx(np.nanmax(reach_y))
+        # the 1.1 layout stays empty, so a 1.1 reader sees trials without frames
+        assert f["trials/n_frames"][...].tolist() == [0] * len(results)
+        assert f["particles/frames/position"].shape == (0, N0, 2)
+        assert f["h5md/creator"].attrs["name"] == b"hopper"
+
+
+def test_h5md_box_edges_hold_the_exit_without_side_walls(path):
+    """Without side walls (X = None) and with every particle near the axis, the
+    placeholder box still holds the exit."""
+    config = SimConfig(scene=Scene(n_particles=N0, half_width=None, w_over_d=9.0))
+    rng = np.random.default_rng(12)
+    r = make_result(rng, 0, w_over_d=9.0)
+    r = with_frames(r, rng, 2, config)
+    r = replace(r, frames=(r.frames * 0.01).astype(np.float32))
+    append_trials(path, config, [r], PROVENANCE)
+    with h5py.File(path, "r") as f:
+        lx, ly = f["particles/trial_000000/box/edges"][...]
+    assert lx / 2 == pytest.approx(config.scene.exit_half_width) and lx > 0 and ly > 0
 
 
 def test_merge_keeps_frames(path, tmp_path):
@@ -395,20 +423,104 @@ def test_refuses_malformed_frames(path):
     assert_same_frames(open_archive(path), 0, good)
 
 
-def test_inconsistent_frame_offsets(path):
+SCHEMA_1_1_FRAMES = os.path.join(os.path.dirname(__file__), "data", "schema_1_1_frames.h5")
+"""A file written by hopper's schema 1.1 writer: 3 trials of 12 particles, frames
+(the flat 1.1 layout) for trials 0 (4 frames) and 2 (2 frames)."""
+
+
+def schema_1_1_copy(tmp_path) -> str:
+    import shutil
+
+    target = str(tmp_path / "old.h5")
+    shutil.copyfile(SCHEMA_1_1_FRAMES, target)
+    return target
+
+
+def flat_frames(path: str, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Trial k's frames read from the 1.1 layout with h5py alone: positions, steps, radii."""
+    with h5py.File(path, "r") as f:
+        t = f["trials"]
+        o, n = t["frames_offset"][k], t["n_frames"][k]
+        positions, steps = f["particles/frames/position"][o:o + n], f["particles/frames/step"][o:o + n]
+        o = t["frame_radii_offset"][k]
+        radii = f["particles/frames/radius"][o:o + t["n_particles"][k]] if n else np.zeros(0)
+    return positions, steps, radii
+
+
+def test_schema_1_1_file_with_frames_reads(tmp_path):
+    path = schema_1_1_copy(tmp_path)
+    c = open_archive(path)
+    assert c.schema_version == (1, 1)
+    assert c.trials["n_frames"].tolist() == [4, 0, 2]
+    assert c.trials["trajectory_frames"].tolist() == [0, 0, 0]
+    for k in range(3):
+        positions, steps, radii = flat_frames(path, k)
+        got, got_steps = c.frames(k)
+        assert got.dtype == np.float32 and got.shape == (len(steps), 12, 2)
+        np.testing.assert_array_equal(got, positions)
+        np.testing.assert_array_equal(got_steps, steps)
+        np.testing.assert_array_equal(c.frame_radii(k), radii)
+        np.testing.assert_array_equal(c.frame_times(k), steps * c.config.numerics.dt)
+        np.testing.assert_array_equal(c.result(k).frames, positions)
+        if len(steps):  # the stored radii are those of the trial's final particles
+            ids, _, final_radii = c.final_state(k)
+            np.testing.assert_array_equal(radii[ids], final_radii)
+    assert c.trials["n_frames"][0] == 4 and np.isnan(c.frames(0)[0][-1]).any()
+
+
+def test_appending_to_a_schema_1_1_file_upgrades_it_and_keeps_its_frames(tmp_path):
+    path = schema_1_1_copy(tmp_path)
+    before = open_archive(path)
+    old = [before.result(k) for k in range(before.n_trials)]
+    config = before.config
+    rng = np.random.default_rng(13)
+    new = with_frames(make_result(rng, 7, n_particles=12), rng, 3, config)
+    append_trials(path, config, [new], PROVENANCE)
+    c = open_archive(path)
+    assert c.schema_version == (1, 2)
+    assert c.appends[-1] == {**PROVENANCE, "n_trials": 1, "schema_upgrade": "1.1 -> 1.2"}
+    assert c.trials["n_frames"].tolist() == [4, 0, 2, 3]
+    assert c.trials["trajectory_frames"].tolist() == [0, 0, 0, 3]
+    for k, r in enumerate([*old, new]):
+        assert_same_result(c.result(k), r)
+        assert_same_frames(c, k, r, n0=12)
+    with h5py.File(path, "r") as f:  # old trials' frames stay in the flat layout, the new one is H5MD
+        assert f["trials/n_frames"][...].tolist() == [4, 0, 2, 0]
+        assert f["particles/frames/position"].shape == (6, 12, 2)
+        assert sorted(n for n in f["particles"] if n.startswith("trial_")) == ["trial_000003"]
+
+
+def test_inconsistent_frame_offsets(tmp_path):
+    path = schema_1_1_copy(tmp_path)
+    with h5py.File(path, "r+") as f:
+        f["trials/frames_offset"][2] = 5
+    with pytest.raises(ArchiveError, match="inconsistent: /trials/frames_offset points past"):
+        open_archive(path)
+
+
+@pytest.mark.parametrize("damage", ["missing", "shape", "count"])
+def test_inconsistent_trajectory_is_refused(path, damage):
     rng = np.random.default_rng(9)
     append_trials(path, CONFIG, [with_frames(r, rng, 2) for r in two_conditions()[:2]], PROVENANCE)
     with h5py.File(path, "r+") as f:
-        f["trials/frames_offset"][1] = 3
-    with pytest.raises(ArchiveError, match="inconsistent: /trials/frames_offset points past"):
+        if damage == "missing":
+            del f["particles/trial_000001/position/time"]
+        elif damage == "shape":
+            f["particles/trial_000001/position/step"].resize((1,))
+        else:
+            f["trials/trajectory_frames"][0] = 5
+    message = {"missing": "missing the required dataset /particles/trial_000001/position/time",
+               "shape": r"inconsistent: /particles/trial_000001/position/step has shape \(1,\), expected \(2,\)",
+               "count": r"inconsistent: /particles/trial_000000/position/value has shape"}[damage]
+    with pytest.raises(ArchiveError, match=message):
         open_archive(path)
 
 
 def make_schema_1_0(path: str) -> None:
     """Turn a file written by this hopper (no frames) into what schema 1.0 wrote."""
     with h5py.File(path, "r+") as f:
-        assert f["trials/n_frames"][...].sum() == 0
-        for name in FRAME_COLUMNS:
+        assert f["trials/n_frames"][...].sum() == 0 and f["trials/trajectory_frames"][...].sum() == 0
+        for name in (*FRAME_COLUMNS, *TRAJECTORY_COLUMNS):
             del f["trials"][name]
         del f["particles/frames"]
         f["hopper"].attrs["schema_version"] = np.array([1, 0], dtype="<i4")
@@ -420,7 +532,7 @@ def test_schema_1_0_file_reads_with_empty_frames(path):
     make_schema_1_0(path)
     c = open_archive(path)
     assert c.schema_version == (1, 0)
-    assert set(c.trials) == set(TRIAL_COLUMNS) | set(INDEX_COLUMNS) | set(FRAME_COLUMNS)
+    assert set(c.trials) == set(TRIAL_COLUMNS) | set(INDEX_COLUMNS) | set(FRAME_COLUMNS) | set(TRAJECTORY_COLUMNS)
     assert c.trials["n_frames"].tolist() == [0] * len(results)
     for k, r in enumerate(results):
         assert_same_result(c.result(k), r)
@@ -439,17 +551,18 @@ def test_appending_to_a_schema_1_0_file_upgrades_it(path):
     later = [with_frames(results[3], rng, 5), results[4]]
     append_trials(path, CONFIG, later, PROVENANCE)
     c = open_archive(path)
-    assert c.schema_version == (1, 1)
+    assert c.schema_version == (1, 2)
     assert c.appends[0] == {**PROVENANCE, "n_trials": 3}
-    assert c.appends[1] == {**PROVENANCE, "n_trials": 2, "schema_upgrade": "1.0 -> 1.1"}
+    assert c.appends[1] == {**PROVENANCE, "n_trials": 2, "schema_upgrade": "1.0 -> 1.2"}
     assert c.trials["n_frames"].tolist() == [0, 0, 0, 5, 0]
     for k, r in enumerate([*results[:3], *later]):
         assert_same_result(c.result(k), r)
         assert_same_frames(c, k, r)
     with h5py.File(path, "r") as f:
         assert f["trials/n_frames"].fletcher32 and f["particles/frames/position"].fletcher32
+        assert f["trials/trajectory_frames"].fletcher32 and f["particles/trial_000003/position/value"].fletcher32
     last = with_frames(results[5], rng, 2)
-    append_trials(path, CONFIG, [last], PROVENANCE)  # a plain 1.1 append now
+    append_trials(path, CONFIG, [last], PROVENANCE)  # a plain 1.2 append now
     c = open_archive(path)
     assert "schema_upgrade" not in c.appends[2]
     assert c.trials["n_frames"].tolist() == [0, 0, 0, 5, 0, 2]
@@ -465,7 +578,7 @@ def test_corrupted_frames_are_detected_when_read(path):
     r = with_frames(make_result(rng, 0, n_particles=n0), rng, 40, config)
     append_trials(path, config, [r], PROVENANCE)
     with h5py.File(path, "r") as f:
-        chunk = f["particles/frames/position"].id.get_chunk_info(0)
+        chunk = f["particles/trial_000000/position/value"].id.get_chunk_info(0)
     _flip(path, chunk.byte_offset + chunk.size // 2)
     c = open_archive(path)
     np.testing.assert_array_equal(c.exit_times(0), r.exit_times)
@@ -716,7 +829,7 @@ def test_info_command(path):
     result = CliRunner().invoke(_info_app(), ["info", path], env={"COLUMNS": "160"})
     assert result.exit_code == 0, result.output
     out = result.output
-    assert "schema 1.1" in out and "hopper 0.1.0" in out
+    assert "schema 1.2" in out and "hopper 0.1.0" in out
     assert "0123abcd" in out and "hopper sim --trials 3" in out
     assert "rk4" in out and str(N0) in out
     # per condition: trials, clogged, drained, timeout, mean n_out at clog
