@@ -1,6 +1,7 @@
 """`hopper fit FILE...`: clogging statistics of one campaign (several archives may make one).
 
-The work is done by :func:`hopper.analysis.tables.analyse`; this module loads
+The work is done by :func:`hopper.api.fit` (the Python API's `hopper.fit`, over
+:func:`hopper.analysis.tables.analyse`) per configuration; this module groups
 the archives, prints the tables and writes the files.  docs/analysis.md
 describes every quantity.
 """
@@ -16,8 +17,9 @@ import typer
 from rich.table import Table
 
 from hopper.analysis.softness import simulation_delta_over_d, wall_delta_over_d
-from hopper.analysis.tables import HAZARD_WIDTH, Analysis, AnalysisError, analyse, to_json, write_outputs
-from hopper.archive import ArchiveError, group_by_configuration, load_trials
+from hopper.analysis.tables import HAZARD_WIDTH, Analysis, AnalysisError, to_json, write_outputs
+from hopper.api import fit as fit_campaign
+from hopper.archive import ArchiveError, group_by_configuration
 from hopper.cli.common import console, fail, warn_seed_holes
 
 
@@ -140,7 +142,8 @@ def fit(
         groups = group_by_configuration(files, across_numerics)
         warn_seed_holes(files, leading_seeds)
         analyses = [
-            (label, analyse(load_trials(members, across_numerics, leading_seeds), n_boot=bootstrap, seed=seed, level=level, n_particles=particles))
+            (label, fit_campaign(members, bootstrap=bootstrap, seed=seed, level=level, leading_seeds=leading_seeds,
+                                 across_numerics=across_numerics, particles=particles))
             for label, members in groups
         ]
     except (ArchiveError, AnalysisError) as exc:

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import os
-from dataclasses import replace
 from pathlib import Path
 from typing import Optional
 
@@ -29,22 +27,12 @@ def build_config(
     wall_angle: Optional[float] = None,
 ):
     """A validated SimConfig from a preset and the options given (None: preset's)."""
-    from hopper.config import preset, validate
+    from hopper.api import make_config
 
-    cfg = preset(preset_name)
-    scene = replace(cfg.scene, w_over_d=w_over_d)
-    if particles is not None:
-        scene = replace(scene, n_particles=particles)
-    if half_width is not None:
-        scene = replace(scene, half_width=half_width)
-    if wall_angle is not None:
-        scene = replace(scene, wall_angle_deg=wall_angle)
-    numerics = cfg.numerics
-    for name, value in (("dt", dt), ("solver", solver), ("integrator", integrator), ("precision", precision), ("tol", tol)):
-        if value is not None:
-            numerics = replace(numerics, **{name: value})
-    protocol = cfg.protocol if max_time is None else replace(cfg.protocol, max_time=max_time)
-    return validate(replace(cfg, scene=scene, physics=replace(cfg.physics, g=g), numerics=numerics, protocol=protocol))
+    given = {"half_width": half_width, "wall_angle_deg": wall_angle, "dt": dt, "solver": solver,
+             "integrator": integrator, "precision": precision, "tol": tol, "max_time": max_time}
+    return make_config(preset_name, w_over_d=w_over_d, g=g, n_particles=particles,
+                       **{name: value for name, value in given.items() if value is not None})
 
 
 def summary_table(results, title: str) -> Table:
@@ -100,9 +88,9 @@ def sim(
     ),
 ) -> None:
     """Simulate trials of one condition (w/d, g) and archive every finished trial."""
-    from hopper.archive import append_trials, open_archive
-    from hopper.campaign import next_seeds, provenance, run_campaign
-    from hopper.engine import TrialSpec
+    import contextlib
+
+    from hopper.api import run_trials
 
     if trials < 1:
         raise fail(f"--trials must be a positive integer, got {trials}")
@@ -126,25 +114,19 @@ def sim(
             f"{limit:.3g} for the stiffest contact (a small disk on a wall); runs may chatter or stop as unstable",
             highlight=False, soft_wrap=True,
         )
-    prov = provenance(device, cfg.numerics.precision, command_line())
-    existing = None
-    if out.exists():
-        existing = open_archive(out).trials
-        append_trials(out, cfg, [], prov)  # checks the archive's configuration only
-    seeds = next_seeds(existing, w_over_d, g, seed, trials)
-    specs = [TrialSpec(w_over_d, g, s) for s in seeds]
-    n_workers = workers or os.cpu_count() or 1
-    n_workers = min(n_workers, trials)
+    with contextlib.ExitStack() as stack:
+        progress = {}
 
-    done = []
-    with trial_progress() as bar:
-        task = bar.add_task(f"w/d={w_over_d:g} g={g:g} N={cfg.scene.n_particles}", total=trials)
+        def on_start(seeds):  # once the archive and seeds are checked
+            bar = progress["bar"] = stack.enter_context(trial_progress())
+            progress["task"] = bar.add_task(f"w/d={w_over_d:g} g={g:g} N={cfg.scene.n_particles}", total=len(seeds))
 
         def on_done(results):
-            done.extend(results)
-            bar.advance(task, len(results))
+            progress["bar"].advance(progress["task"], len(results))
 
-        summary = run_campaign(cfg, specs, device, n_workers, batch, out, prov, on_done, save_every=save_every)
+        run = run_trials(cfg, trials=trials, seed=seed, out=out, device=device, workers=workers, batch=batch,
+                         save_every=save_every, command_line=command_line(), on_start=on_start, on_trials_done=on_done)
+    summary, prov = run.summary, run.provenance
     console.print(summary_table(summary.results, f"{out.name}: this run"))
     console.print(f"{len(summary.results)} trials appended to {out}")
     rate = summary.particle_steps / max(summary.wall_time, 1e-9)

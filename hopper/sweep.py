@@ -1294,3 +1294,24 @@ def run_sweep(
     summary.campaigns = outcomes
     summary.wall_time = time.perf_counter() - t0
     return summary
+
+
+# -- the Python API's hopper.sweep(...) -----------------------------------------
+
+import sys  # noqa: E402  (here, beside their only use)
+import types  # noqa: E402
+
+
+class _CallableModule(types.ModuleType):
+    """This module, callable: ``hopper.sweep(w_over_d=..., g=..., ...)`` is
+    :func:`hopper.api.sweep` (the Python API), ``hopper.sweep.run_sweep`` etc. as
+    usual.  The package attribute ``hopper.sweep`` is this module once imported, so
+    the API's function of that name lives here."""
+
+    def __call__(self, *args: Any, **kwargs: Any):
+        from hopper.api import sweep
+
+        return sweep(*args, **kwargs)
+
+
+sys.modules[__name__].__class__ = _CallableModule
