@@ -484,6 +484,14 @@ class Archive(_Trials):
         """(n_particles,) float64 [<R>]: every particle's radius, for the frames."""
         return self.campaign.frame_radii(k)
 
+    def export(self, k: int, out: PathLike, format: str | None = None):
+        """Write trial k's frames to ``out`` as GSD or extended XYZ (``format``
+        'gsd' or 'xyz'; None: from the suffix): `hopper export`
+        (:func:`hopper.export.export_trial`, which says what the files hold)."""
+        from hopper.export import export_trial
+
+        return export_trial(self.campaign, k, out, format)
+
 
 def open_archive(path: PathLike) -> Archive:
     """Read a campaign archive (:func:`hopper.archive.open_archive`; raises
