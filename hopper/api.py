@@ -81,6 +81,11 @@ def make_config(preset: str = "paper", *, w_over_d: float = 1.6, g: float = 1e-2
             known = ", ".join(sorted(n for n in sections if n not in ("w_over_d", "g", "n_particles")))
             raise ConfigError(f"unknown configuration field {name!r}; known: {known}")
         given[sections[name]][name] = value
+    for section, values in given.items():  # 8 for a float field is 8.0, as the command line parses it
+        kinds = {f.name: str(f.type) for f in fields(getattr(cfg, section))}
+        for name, value in values.items():
+            if kinds[name] in ("float", "float | None") and isinstance(value, int) and not isinstance(value, bool):
+                values[name] = float(value)
     cfg = replace(cfg, **{section: replace(getattr(cfg, section), **values) for section, values in given.items() if values})
     return validate(cfg)
 
@@ -371,7 +376,7 @@ def sweep(
 
     Each trial's seed derives from the campaign seed and its condition
     (docs/campaigns.md); the sweep is crash-safe, and ``resume=True`` continues
-    one in ``out`` (without it an existing ``out`` is refused).  ``executor``:
+    one in ``out`` (without it an existing ``out`` is an error).  ``executor``:
     'auto', 'inline', 'processes' or 'dask' (``scheduler``: a Dask scheduler's
     address); ``workers``: processes; ``on_report(report)`` is called as each task
     ends.  ``**overrides``: configuration fields by name, one value each
@@ -395,11 +400,16 @@ def sweep(
             raise ConfigError(f"{name}: give one value (hopper.sweep writes one archive; hopper.sweep.run_sweep "
                               "makes one archive per value of an axis)")
         settings[f"{sections[name]}.{name}"] = (value,)
-    spec = build_spec(
-        out=os.fspath(out), seed=seed, trials=trials, preset=(preset,), settings=settings,
-        w_over_d=tuple(w_over_d) if isinstance(w_over_d, (list, tuple)) else (w_over_d,),
-        g=tuple(g) if isinstance(g, (list, tuple)) else (g,),
-    )  # fmt: skip
+    def values(x, name: str) -> tuple[float, ...]:  # one number or any sequence of them (a list, an array)
+        import numpy as np
+
+        try:
+            return tuple(float(v) for v in np.atleast_1d(np.asarray(x, dtype=np.float64)))
+        except (TypeError, ValueError):
+            raise ConfigError(f"{name} must be a number or a list of numbers, got {x!r}") from None
+
+    spec = build_spec(out=os.fspath(out), seed=seed, trials=trials, preset=(preset,), settings=settings,
+                      w_over_d=values(w_over_d, "w_over_d"), g=values(g, "g"))
     summary = run_sweep(spec, device=device, workers=workers, batch=batch, executor=executor, scheduler=scheduler,
                         resume=resume, command_line="hopper.sweep (Python)", on_report=on_report)
     for r in summary.failures:
@@ -505,20 +515,20 @@ def open_archive(path: PathLike) -> Archive:
 
 
 def _paths(archives: Any) -> list[str] | None:
-    """The archive paths behind ``archives`` (None: in-memory Results)."""
+    """The archive paths behind ``archives`` (None: Results, fitted from memory)."""
     if isinstance(archives, (str, os.PathLike)):
         return [os.fspath(archives)]
     if isinstance(archives, Archive):
         return [os.fspath(archives.path)]
     if isinstance(archives, Results):
-        return None if archives.path is None else [os.fspath(archives.path)]
+        return None
     paths: list[str] = []
     for item in archives:
         inner = _paths(item)
         if inner is None:
             from hopper.config import ConfigError
 
-            raise ConfigError("Results of a run without an archive (out=None) can only be fitted alone")
+            raise ConfigError("Results are fitted alone (their trials, from memory); give archives in a list")
         paths.extend(inner)
     return paths
 
@@ -536,9 +546,10 @@ def fit(
     """Fit the clogging statistics of one campaign: what `hopper fit` computes.
 
     Args:
-        archives: an archive path, an :class:`Archive`, :class:`Results` (those of
-            a run without an archive too: fitted from memory), or a list of paths
-            or archives of one base configuration.
+        archives: an archive path, an :class:`Archive`, a list of paths or
+            archives of one base configuration, or :class:`Results` (the trials
+            of that run only, from memory; ``leading_seeds`` and
+            ``across_numerics`` do not apply).
         bootstrap: replicates of the parametric bootstrap of the KS p-value (0: skip).
         seed: the bootstrap's seed.
         level: confidence level of the Gompertz profile-likelihood intervals.

@@ -80,7 +80,7 @@ def test_simulate_appends_to_an_archive_after_its_seeds(tmp_path):
     archive = hopper.open_archive(out)
     assert archive.trial_array["seed"].tolist() == [0, 1]
     assert archive.provenance["command_line"] == "hopper.simulate (Python)"
-    # a different configuration is refused, the file left alone
+    # a different configuration is an error, the file left alone
     before = out.read_bytes()
     with pytest.raises(ArchiveError, match="different configuration"):
         hopper.simulate(w_over_d=3.0, trials=1, out=out, **{**SCENE, "dt": 0.05})
