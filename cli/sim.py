@@ -83,7 +83,7 @@ def sim(
     batch: Optional[int] = typer.Option(None, "--batch", help="Trials per launch [CPU: 1, CUDA: all]."),
     save_every: Optional[int] = typer.Option(
         None, "--save-every",
-        help="Store every particle's position every N steps, for `hopper show --movie` (default: none). "
+        help="Store every particle's position every N steps, for `hopper show --movie` and `hopper export` (default: none). "
         "Large: n_frames x N x 8 bytes per trial (before gzip), and every later append copies the whole file.",
     ),
 ) -> None:

@@ -10,8 +10,8 @@ Writing (:func:`append_trials`) is crash-safe: the new version of the file is
 written beside the old one as ``path + ".tmp"``, fsynced and moved over the old one
 with :func:`os.replace`, so a process killed at any moment leaves the old file or
 the new file, never a mixture.  Each append costs O(file size) (the old file is
-copied); campaign files stay small unless their trials stored frames (schema 1.1,
-``hopper sim --save-every``), which cost n_frames x N x 8 bytes per trial.
+copied); campaign files stay small unless their trials stored frames
+(``hopper sim --save-every``), which cost n_frames x N x 8 bytes per trial.
 
 Reading (:func:`open_archive`) validates the file and loads it into memory, except
 the frames' positions, which :meth:`Campaign.frames` reads on demand; every error

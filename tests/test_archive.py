@@ -499,7 +499,7 @@ def test_inconsistent_frame_offsets(tmp_path):
 
 
 @pytest.mark.parametrize("damage", ["missing", "shape", "count"])
-def test_inconsistent_trajectory_is_refused(path, damage):
+def test_inconsistent_trajectory_fails_to_open(path, damage):
     rng = np.random.default_rng(9)
     append_trials(path, CONFIG, [with_frames(r, rng, 2) for r in two_conditions()[:2]], PROVENANCE)
     with h5py.File(path, "r+") as f:
