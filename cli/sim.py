@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from dataclasses import replace
 from pathlib import Path
 from types import SimpleNamespace
@@ -31,22 +30,12 @@ def build_config(
     wall_angle: Optional[float] = None,
 ):
     """A validated SimConfig from a preset and the options given (None: preset's)."""
-    from hopper.config import preset, validate
+    from hopper.api import make_config
 
-    cfg = preset(preset_name)
-    scene = replace(cfg.scene, w_over_d=w_over_d)
-    if particles is not None:
-        scene = replace(scene, n_particles=particles)
-    if half_width is not None:
-        scene = replace(scene, half_width=half_width)
-    if wall_angle is not None:
-        scene = replace(scene, wall_angle_deg=wall_angle)
-    numerics = cfg.numerics
-    for name, value in (("dt", dt), ("solver", solver), ("integrator", integrator), ("precision", precision), ("tol", tol)):
-        if value is not None:
-            numerics = replace(numerics, **{name: value})
-    protocol = cfg.protocol if max_time is None else replace(cfg.protocol, max_time=max_time)
-    return validate(replace(cfg, scene=scene, physics=replace(cfg.physics, g=g), numerics=numerics, protocol=protocol))
+    given = {"half_width": half_width, "wall_angle_deg": wall_angle, "dt": dt, "solver": solver,
+             "integrator": integrator, "precision": precision, "tol": tol, "max_time": max_time}
+    return make_config(preset_name, w_over_d=w_over_d, g=g, n_particles=particles,
+                       **{name: value for name, value in given.items() if value is not None})
 
 
 def summary_table(results, title: str) -> Table:
@@ -103,16 +92,14 @@ def sim(
     opened: bool = typer.Option(False, "--opened", help="Start with the exit open (no floor, no settling)."),
     save_every: Optional[int] = typer.Option(
         None, "--save-every",
-        help="Store every particle's position every N steps, for `hopper show --movie` (default: none). "
+        help="Store every particle's position every N steps, for `hopper show --movie` and `hopper export` (default: none). "
         "Large: n_frames x N x 8 bytes per trial (before gzip), and every later append copies the whole file.",
     ),
 ) -> None:
     """Simulate trials of one condition (w/d, g) and archive every finished trial."""
-    from hopper.archive import append_trials
-    from hopper.campaign import default_batch_size, provenance, run_campaign
-    from hopper.claims import SeedClaims
-    from hopper.limits import check_feasible
-    from hopper.outcomes import UNSTABLE
+    import contextlib
+
+    from hopper.api import run_trials
     from hopper.outputs import check_output_file
     from hopper.seeds import MAX_TRIALS
 
@@ -137,38 +124,32 @@ def sim(
         if trials != 1:
             raise fail("--initial gives every trial the same start, so the trials would be identical: use --trials 1")
         particles = state.n_particles
-    claims = SeedClaims(out, w_over_d, g, seed, trials)  # checks the seed
     cfg = build_config(preset_name, particles, w_over_d, g, dt, solver, integrator, precision, tol, max_time, half_width, wall_angle)
     if state is not None or opened:
         from hopper.config import validate
 
         cfg = validate(replace(cfg, protocol=replace(cfg.protocol, initial_state=state.encode() if state else None,
                                                      start_opened=opened)))  # fmt: skip
-    n_workers = workers or os.cpu_count() or 1
-    n_workers = min(n_workers, trials)
-    # refuses what cannot work (a step past the blow-up test, centuries, memory); warns of dt and days
-    for warning in check_feasible(cfg, trials, device, n_workers, batch):
-        err_console.print(f"[yellow]warning:[/] {escape(warning)}", highlight=False, soft_wrap=True)
-    prov = provenance(device, cfg.numerics.precision, command_line())
-    if out.exists():
-        append_trials(out, cfg, [], prov)  # checks the archive's configuration only
-    batch = batch or default_batch_size(device, trials, n_workers)
-
     rows = []  # what the summary table shows of each archived trial (not its arrays)
-    with trial_progress() as bar, claims:
-        task = bar.add_task(f"w/d={w_over_d:g} g={g:g} N={cfg.scene.n_particles}", total=trials)
+    with contextlib.ExitStack() as stack:
+        progress = {}
+
+        def on_start():  # once the archive, the output and the seed are checked
+            bar = progress["bar"] = stack.enter_context(trial_progress())
+            progress["task"] = bar.add_task(f"w/d={w_over_d:g} g={g:g} N={cfg.scene.n_particles}", total=trials)
 
         def on_done(results):
-            archived = [r for r in results if r.outcome != UNSTABLE]
-            claims.archived(r.seed for r in archived)
             rows.extend(SimpleNamespace(w_over_d=r.w_over_d, g=r.g, outcome=r.outcome, n_out=r.n_out, wall_time=r.wall_time)
-                        for r in archived)  # fmt: skip
-            bar.advance(task, len(results))
+                        for r in results if r.outcome != "unstable")  # fmt: skip
+            progress["bar"].advance(progress["task"], len(results))
 
-        # the seeds are taken a batch at a time as the trials start, skipping those
-        # the archive and other runs on it hold (hopper/claims.py)
-        summary = run_campaign(cfg, claims.specs(trials, batch), device, n_workers, batch, out, prov, on_done,
-                               save_every=save_every, keep_results=False)  # fmt: skip
+        def on_warning(text):
+            err_console.print(f"[yellow]warning:[/] {escape(text)}", highlight=False, soft_wrap=True)
+
+        run = run_trials(cfg, trials=trials, seed=seed, out=out, device=device, workers=workers, batch=batch,
+                         save_every=save_every, command_line=command_line(), on_start=on_start, on_trials_done=on_done,
+                         on_warning=on_warning, keep_results=False)  # fmt: skip
+    summary, prov = run.summary, run.provenance
     console.print(summary_table(rows, f"{out.name}: this run"))
     console.print(f"{len(rows)} trials appended to {out}")
     rate = summary.particle_steps / max(summary.wall_time, 1e-9)
