@@ -186,3 +186,26 @@ def test_reference_data_cites_the_paper():
             assert entry["where"], key
     assert [r["g_centre"] for r in ref["fig3b_sigmoid_in_ln_g"]["rows"]] == [1.1e-3, 2.8e-3, 6.7e-3, 1.2e-2, 1.8e-2]
     assert [r["trials"] for r in ref["fig5_gompertz"]["rows"]] == [1579, 1697, 1454]
+
+
+def test_sigmoid_goodness_of_fit_flags_overdispersed_points_and_scales_the_centre_error():
+    """Points scattered far beyond binomial noise about a sigmoid: the deviance
+    rejects the fit (chi^2 with m - 2 dof), and the quasi-binomial centre error is
+    a_se sqrt(X^2 / dof); points drawn from the sigmoid itself pass."""
+    import math
+
+    from scipy import stats as sps
+
+    from hopper.analysis.stats import fit_sigmoid, sigmoid
+
+    x = np.linspace(1.0, 2.4, 8)
+    n = np.full(8, 400)
+    p = sigmoid(x, 1.7, 0.15)
+    rng = np.random.default_rng(5)
+    good = fit_sigmoid(x, rng.binomial(n, p), n)
+    assert good.dof == 6 and not good.poor and good.a_se_quasi == good.a_se
+    assert good.deviance_p == pytest.approx(sps.chi2.sf(good.deviance, 6))
+    jitter = np.clip(p + np.array([0.12, -0.1, 0.15, -0.12, 0.1, -0.15, 0.12, -0.1]) * p * (1 - p) * 4, 0.01, 0.99)
+    bad = fit_sigmoid(x, np.round(jitter * n), n)
+    assert bad.poor and bad.deviance_p < 1e-6 and bad.dispersion > 3
+    assert bad.a_se_quasi == pytest.approx(bad.a_se * math.sqrt(bad.dispersion))

@@ -13,6 +13,7 @@ derivations and conventions.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -60,6 +61,39 @@ class SigmoidFit:
     deviance: float
     """Residual deviance against the saturated (one P per x) model; ~ chi^2 with
     n_points - 2 degrees of freedom when the sigmoid describes the data."""
+    pearson: float = math.nan
+    """Pearson's X^2 = sum (k_i - n_i P_i)^2 / (n_i P_i (1 - P_i)), the quasi-
+    likelihood estimate of the dispersion's numerator."""
+
+    @property
+    def dof(self) -> int:
+        """Residual degrees of freedom: distinct x minus the two parameters."""
+        return self.n_points - 2
+
+    @property
+    def deviance_p(self) -> float:
+        """P(chi^2_dof >= deviance): small when the sigmoid misfits the P_clog points
+        beyond their binomial noise (NaN with no degree of freedom)."""
+        return float(stats.chi2.sf(self.deviance, self.dof)) if self.dof > 0 else math.nan
+
+    @property
+    def dispersion(self) -> float:
+        """phi = X^2 / dof (McCullagh & Nelder, Generalized Linear Models, sec. 4.5):
+        ~1 for binomial scatter, > 1 when the points scatter more (NaN with no dof)."""
+        return self.pearson / self.dof if self.dof > 0 else math.nan
+
+    @property
+    def poor(self) -> bool:
+        """The deviance rejects the fit at the 5 % level."""
+        return self.dof > 0 and self.deviance_p < POOR_FIT_P
+
+    @property
+    def a_se_quasi(self) -> float:
+        """The centre's standard error scaled for overdispersion, a_se sqrt(max(phi, 1))
+        (quasi-binomial); a_se itself where the fit is not poor."""
+        if not self.poor:
+            return self.a_se
+        return self.a_se * math.sqrt(max(self.dispersion, 1.0))
 
     def predict(self, x: np.ndarray) -> np.ndarray:
         """P(x), same shape as x."""
@@ -75,6 +109,10 @@ def _binomial_loglik(k: np.ndarray, n: np.ndarray, p: np.ndarray) -> float:
     """sum_i [k_i ln p_i + (n_i - k_i) ln(1 - p_i)] (binomial coefficients dropped)."""
     return float(np.sum(special.xlogy(k, p) + special.xlog1py(n - k, -p)))
 
+
+POOR_FIT_P = 0.05
+"""A sigmoid whose deviance has a chi^2 p-value below this misfits its points: its
+centre's error is then scaled for overdispersion (SigmoidFit.a_se_quasi)."""
 
 CENTRE_SLOPE_Z = 1.96
 """A fit's centre a = -beta0/beta1 is reported only where the slope beta1 is this many
@@ -166,10 +204,11 @@ def fit_sigmoid(x: np.ndarray, k: np.ndarray, n: np.ndarray) -> SigmoidFit:
     p_fit = sigmoid(x, a, s)
     loglik = _binomial_loglik(k, n, p_fit)
     loglik_sat = _binomial_loglik(k, n, k / n)
+    pearson = float(np.sum((k - n * p_fit) ** 2 / np.maximum(n * p_fit * (1 - p_fit), 1e-300)))
     return SigmoidFit(
         a=float(a), s=float(s),
         a_se=float(np.sqrt(cov_as[0, 0])), s_se=float(np.sqrt(cov_as[1, 1])),
         cov_as=float(cov_as[0, 1]),
         n_points=int(np.unique(x).size), n_trials=int(n.sum()),
-        loglik=loglik, deviance=float(2 * (loglik_sat - loglik)),
+        loglik=loglik, deviance=float(2 * (loglik_sat - loglik)), pearson=pearson,
     )

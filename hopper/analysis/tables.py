@@ -101,6 +101,15 @@ class SigmoidRow:
             return math.nan
         return self.fit.a_se if self.variable == "w_over_d" else math.exp(self.fit.a) * self.fit.a_se
 
+    @property
+    def centre_se_quasi(self) -> float:
+        """`centre_se` scaled for overdispersion where the deviance rejects the fit
+        (SigmoidFit.a_se_quasi); `centre_se` otherwise."""
+        if self.fit is None:
+            return math.nan
+        scale = self.fit.a_se_quasi / self.fit.a_se if self.fit.a_se > 0 else 1.0
+        return self.centre_se * scale
+
 
 @dataclass(frozen=True)
 class GompertzRow:
@@ -315,7 +324,8 @@ def analyse(table: dict[str, np.ndarray], n_boot: int = 500, seed: int = 0, leve
 CONDITION_FIELDS = ("w_over_d", "g", "n_particles", "delta_over_d", "trials", "clogged", "drained", "timeout",
                     "p_clog", "p_low", "p_high", "arch_n", "arch_mean", "arch_se")
 SIGMOID_FIELDS = ("variable", "fixed", "n_particles", "delta_over_d", "n_conditions", "a", "a_se", "s", "s_se",
-                  "centre", "centre_se", "deviance", "reason")
+                  "centre", "centre_se", "deviance", "dof", "deviance_p", "dispersion", "centre_se_quasi", "poor_fit",
+                  "reason")
 GOMPERTZ_FIELDS = ("w_over_d", "g", "n_particles", "trials", "clogged", "censored", "b", "b_low", "b_high",
                    "h0", "h0_low", "h0_high", "eta", "eta_low", "eta_high", "p_clog_model", "ks_d", "ks_p",
                    "n_boot", "level", "reason")
@@ -340,7 +350,9 @@ def records(analysis: Analysis) -> dict[str, list[dict]]:
             "a": f.a if f else math.nan, "a_se": f.a_se if f else math.nan,
             "s": f.s if f else math.nan, "s_se": f.s_se if f else math.nan,
             "centre": r.centre, "centre_se": r.centre_se,
-            "deviance": f.deviance if f else math.nan, "reason": r.reason,
+            "deviance": f.deviance if f else math.nan, "dof": f.dof if f else 0,
+            "deviance_p": f.deviance_p if f else math.nan, "dispersion": f.dispersion if f else math.nan,
+            "centre_se_quasi": r.centre_se_quasi, "poor_fit": bool(f.poor) if f else False, "reason": r.reason,
         })
     gom = []
     for r in analysis.gompertz:
