@@ -35,7 +35,7 @@ from hopper.outcomes import CLOGGED, DRAINED, TIMEOUT, UNSTABLE, TrialResult
 from hopper.scene import initial_state
 
 N0 = 40
-CONFIG = SimConfig(scene=Scene(n_particles=N0))
+CONFIG = SimConfig(scene=Scene(n_particles=N0, half_width=30.0))
 PROVENANCE = {
     "package_version": "0.1.0",
     "git_commit": "0123abcd",
