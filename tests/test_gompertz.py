@@ -13,6 +13,7 @@ from hopper.analysis.gompertz import (
     integrated_unit_hazard,
     ks_bootstrap,
     ks_distance,
+    likelihood_ratio_test,
     sample_counts,
 )
 from hopper.analysis.hazard import hazard_table
@@ -184,6 +185,24 @@ def test_ks_bootstrap_rejects_a_non_gompertz_sample():
     fit = fit_gompertz(n, clogged, N0, intervals=False)
     res = ks_bootstrap(fit, n, clogged, np.full(n.size, float(N0)), 99, rng)
     assert res.ks_p == pytest.approx(0.01) and res.n_boot == 99 and res.ks_d > 0.1
+
+
+def test_likelihood_ratio_p_is_uniform_under_the_true_parameters():
+    """Wilks: data drawn from (h0, b) give p ~ U(0, 1); the fit's own MLE gives p = 1."""
+    rng = np.random.default_rng(7)
+    n0, h0, b = 800.0, 0.012, 0.009
+    lam0 = h0 * math.exp(-n0 * b)
+    ps = []
+    for _ in range(300):
+        n, clogged = sample_counts(lam0, b, np.full(150, n0), rng)
+        fit = fit_gompertz(n, clogged, n0, intervals=False)
+        ps.append(likelihood_ratio_test(fit, n, clogged, h0, b)[1])
+        assert likelihood_ratio_test(fit, n, clogged, fit.h0, fit.b)[1] == pytest.approx(1.0, abs=1e-6)
+    ps = np.array(ps)
+    for q in (0.1, 0.5):  # binomial(300, q): 4 standard deviations
+        assert abs(np.mean(ps < q) - q) < 4 * math.sqrt(q * (1 - q) / 300)
+    # a point far from the truth is rejected
+    assert likelihood_ratio_test(fit, n, clogged, 0.04, 0.0055)[1] < 1e-3
 
 
 # -- hazard -------------------------------------------------------------------------------

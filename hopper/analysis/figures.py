@@ -242,17 +242,7 @@ def fig4b(a: Analysis, st: _Styles, paper: bool) -> Figure | str:
 
 def _paper_gompertz(w: float, g: float, n0: int) -> GompertzFit | None:
     """The paper's Fig. 5 fit at this condition, if it quotes one."""
-    ref = reference.load()["fig5_gompertz"]
-    if not (math.isclose(g, ref["g"], rel_tol=1e-6) and n0 == ref["n_particles"]):
-        return None
-    for r in ref["rows"]:
-        if math.isclose(w, r["w_over_d"], rel_tol=1e-6):
-            lam0 = r["h0"] * math.exp(-n0 * r["b"])
-            nan2 = (math.nan, math.nan)
-            return GompertzFit(n0=n0, n_trials=r["trials"], n_clogged=0, n_censored=0, lambda0=lam0, b=r["b"],
-                               b_ci=nan2, h0=r["h0"], h0_ci=nan2, eta=lam0 / r["b"], eta_ci=nan2,
-                               loglik=math.nan, level=math.nan, b_at_bound=False)
-    return None
+    return reference.fig5_gompertz_fit(w, g, n0)
 
 
 FIG5_MIN_CLOGS = 10

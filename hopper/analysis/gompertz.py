@@ -252,6 +252,27 @@ def fit_gompertz(n: np.ndarray, clogged: np.ndarray, n0: float, level: float = 0
     )
 
 
+def loglik_at(n: np.ndarray, clogged: np.ndarray, n0: float, h0: float, b: float) -> float:
+    """Censored Gompertz log-likelihood l(lambda0, b) of the data at a given (h0, b),
+    lambda0 = h0 e^{-N0 b} (the likelihood of `fit_gompertz`, the same constant dropped).
+    Arrays as for fit_gompertz: n (m,) float64 [particles out], clogged (m,) bool."""
+    like = _Likelihood(n, np.asarray(clogged, dtype=bool))
+    return float(like.loglik(np.log(h0) - n0 * b, b))
+
+
+def likelihood_ratio_test(fit: GompertzFit, n: np.ndarray, clogged: np.ndarray, h0: float, b: float) -> tuple[float, float]:
+    """Likelihood-ratio test of the point (h0, b) against the fit of the same data.
+
+    Deviance D = 2 [l(MLE) - l(h0, b)]; by Wilks' theorem (Wilks, Ann. Math. Stat.
+    9, 60 (1938)) D ~ chi^2 with 2 degrees of freedom when the data come from
+    (h0, b), so p = P(chi^2_2 >= D) = e^{-D/2}.  A small p says the data reject the
+    pair jointly, even where each of h0 and b lies inside its own interval (the
+    two trade off).  `fit` must be fit_gompertz of (n, clogged); returns (D, p).
+    """
+    deviance = max(0.0, 2.0 * (fit.loglik - loglik_at(n, clogged, fit.n0, h0, b)))
+    return float(deviance), float(stats.chi2.sf(deviance, 2))
+
+
 def _exp_ends(lo: float, hi: float, centre: float) -> tuple[float, float]:
     """exp of log-scale interval ends; ends left at the search limit become 0 / inf."""
     return (0.0 if lo <= centre - _LOG_SPAN else float(np.exp(lo)),
