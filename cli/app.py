@@ -21,7 +21,7 @@ app = typer.Typer(
     rich_markup_mode=None,  # help texts write defaults as [default]; not markup
 )
 
-COMMAND_MODULES = ("sim", "sweep", "verify", "info", "fit", "compare", "figures", "show", "bench")
+COMMAND_MODULES = ("sim", "sweep", "verify", "info", "fit", "claims", "compare", "figures", "show", "bench")
 
 for _name in COMMAND_MODULES:
     importlib.import_module(f"hopper.cli.{_name}").register(app)
