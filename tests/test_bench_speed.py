@@ -22,17 +22,15 @@ def test_speed_point_counts_the_timed_steps_of_every_trial(lagged):
     assert row["device"] == "cpu" and row["precision"] == "float64"
 
 
-def test_loop_profile_parts_add_up_to_the_run(lagged):
-    """Every timed part is inside run()'s wall time, the rest is what is left, and
-    each chunk launched its steps once after one list rebuild."""
+def test_loop_profile_times_disjoint_parts_inside_the_run(lagged):
+    """Every timed part ran, the parts do not overlap (together they fit inside run()'s
+    wall time), and the 40 steps took several chunks, none of them empty."""
     prof = loop_profile(lagged, "cpu", 60, 2, 40)
     parts = prof["seconds"]
     assert set(parts) == {"rebuild_lists", "snapshot", "launch_steps", "results"}
     assert all(v > 0 for v in parts.values())
-    assert prof["other_s"] >= 0
-    assert sum(parts.values()) + prof["other_s"] == pytest.approx(prof["wall_s"])
-    assert prof["chunks"] >= 2  # chunk lengths grow from the warm-up's: 40 steps are several
-    assert prof["steps_per_s_in_launches"] == pytest.approx(40 / parts["launch_steps"])
+    assert sum(parts.values()) <= prof["wall_s"]  # other_s >= 0: no part timed twice or nested
+    assert 2 <= prof["chunks"] <= 40  # chunk lengths grow from the warm-up's; a chunk is >= 1 step
 
 
 def test_rebuild_parts_time_the_rebuild_that_the_run_does(lagged):

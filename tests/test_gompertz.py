@@ -238,4 +238,5 @@ def test_degenerate_sample_with_b_at_its_bound_gives_a_fit_not_a_crash():
     n = np.array([0.0] * 11 + [1.0])
     fit = fit_gompertz(n, np.ones(12, dtype=bool), 100)
     assert fit.b < 0
-    assert np.isnan(fit.h0_ci[0]) or fit.h0_ci[0] >= 0
+    assert fit.h0 == 0.0 and np.isnan(fit.h0_ci).all()  # underflowed: no interval to profile
+    assert fit.b_ci[0] < fit.b < fit.b_ci[1]

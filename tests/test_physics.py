@@ -18,7 +18,11 @@ def test_isolated_particle_falls_at_speed_g(solver):
     v = sim.state.v_step.numpy()[0]
     np.testing.assert_allclose(v, [0.0, -0.02], rtol=0, atol=1e-15)
     np.testing.assert_allclose(x, [0.3, 40.0 - 0.02 * 500 * 0.1], rtol=0, atol=1e-11)
-    assert results[0].outcome == "running" or results[0].steps == 500
+    # falling at speed g it never comes to rest, so the floor never opens: the trial
+    # is still settling after all 500 steps, its settling clock at 500 dt, no exit time
+    r = results[0]
+    assert (r.outcome, r.steps, r.n_exited, r.t_end) == ("running", 500, 0, 0.0)
+    assert r.t_settle == pytest.approx(500 * 0.1, rel=1e-12)
 
 
 @pytest.mark.parametrize("law", ["linear", "inverse"])
