@@ -69,6 +69,7 @@ def test_opened_piles_start_clear_of_the_floor_and_every_method_sees_the_same_st
     assert errors[0] < errors[1] < 1e-3, errors
 
 
+@pytest.mark.slow
 def test_cli_accuracy_smoke(tmp_path):
     out = tmp_path / "bench"
     args = ["bench", "accuracy", "--particles", "12", "--half-width", "5", "--w-over-d", "0.7", "--seeds", "2",

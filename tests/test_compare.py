@@ -1,5 +1,6 @@
 """hopper compare: trial-by-trial and per-condition comparison of two campaigns."""
 
+import pytest
 from typer.testing import CliRunner
 
 from hopper.analysis.compare import compare_campaigns
@@ -15,6 +16,7 @@ def sweep(out, seed, **settings):
     return open_archive(out)
 
 
+@pytest.mark.slow
 def test_same_seeds_pair_up_and_another_solver_is_compared_per_trial(tmp_path):
     a = sweep(tmp_path / "a.h5", 0)
     again = compare_campaigns(a, a)

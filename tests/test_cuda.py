@@ -2,13 +2,11 @@
 
 import numpy as np
 import pytest
-import warp as wp
 
 from helpers_sim import config, constructed, random_pile, run_both_step_paths
 from hopper.engine import Simulation, TrialSpec
 
-wp.init()
-pytestmark = pytest.mark.skipif(not wp.is_cuda_available(), reason="needs a CUDA device")
+pytestmark = pytest.mark.cuda  # skipped without a CUDA device (conftest.py)
 
 
 @pytest.mark.parametrize("solver", ["exact", "lagged"])

@@ -25,6 +25,7 @@ def cluster():
         yield c
 
 
+@pytest.mark.slow
 def test_sweep_on_a_dask_scheduler_equals_the_inline_sweep(tmp_path, cluster):
     inline = tmp_path / "inline.h5"
     assert run_sweep(tiny_spec(inline, trials=3), executor="inline").complete
@@ -44,6 +45,7 @@ def test_sweep_on_a_dask_scheduler_equals_the_inline_sweep(tmp_path, cluster):
     assert r.exit_code == 0 and "(0 run now)" in r.output, r.output
 
 
+@pytest.mark.slow
 def test_dask_local_cluster_without_a_scheduler(tmp_path):
     """--executor dask without --scheduler starts a LocalCluster of --workers processes."""
     summary = run_sweep(tiny_spec(tmp_path / "local.h5", trials=1), executor="dask", workers=2)

@@ -43,7 +43,7 @@ def test_same_seed_same_device_is_bit_identical(small):
     np.testing.assert_array_equal(a.final_positions, b.final_positions)
 
 
-@pytest.mark.parametrize("solver", ["lagged", "exact"])
+@pytest.mark.parametrize("solver", ["lagged", pytest.param("exact", marks=pytest.mark.slow)])
 def test_a_trial_is_the_same_alone_or_in_a_batch(solver):
     cfg = config(30, solver=solver, half_width=8.0)
     alone = run(cfg, [TrialSpec(1.5, G, 5)])[0]
@@ -54,7 +54,7 @@ def test_a_trial_is_the_same_alone_or_in_a_batch(solver):
     np.testing.assert_array_equal(alone.final_positions, mate.final_positions)
 
 
-@pytest.mark.parametrize("solver", ["lagged", "exact"])
+@pytest.mark.parametrize("solver", ["lagged", pytest.param("exact", marks=pytest.mark.slow)])
 def test_a_checkpointed_trial_continues_bit_for_bit_in_another_batch(solver):
     """Stop a batch mid-run (in settling for one trial, mid-flow for another),
     save the running trials, continue them in a batch of another size and order:
@@ -97,6 +97,7 @@ def test_bad_configuration_is_one_clear_error(small):
         Simulation(small, [TrialSpec(1.0, G, 1)], device="tpu")
 
 
+@pytest.mark.slow
 def test_clogged_trials_carry_a_valid_arch(small):
     from hopper.arch import arch_problems
     from hopper.scene import HopperGeometry
@@ -142,7 +143,7 @@ def test_trials_are_handed_over_as_they_end(small):
         np.testing.assert_array_equal(early.exit_times, r.exit_times)
 
 
-@pytest.mark.parametrize("integrator", ["rk4", "heun"])
+@pytest.mark.parametrize("integrator", [pytest.param("rk4", marks=pytest.mark.slow), "heun"])
 def test_block_per_trial_steps_match_the_per_particle_kernels_bit_for_bit(integrator, monkeypatch):
     """kernels/block.py runs whole chunks with one block per trial; the per-particle
     kernels run each stage as a launch.  Same functions, same order: the same
@@ -167,7 +168,7 @@ def test_block_steps_auto_takes_the_block_path_only_with_trials_enough_for_every
     assert use_block_steps(h100, 16, "1") and not use_block_steps(h100, 4096, "0")
 
 
-@pytest.mark.parametrize("integrator", ["rk4", "heun"])
+@pytest.mark.parametrize("integrator", [pytest.param("rk4", marks=pytest.mark.slow), "heun"])
 def test_alternating_sweeps_give_the_same_trials_bit_for_bit(integrator):
     """ALTERNATE_SWEEPS only changes which thread takes which particle in every
     second lagged stage: the same trials to the last bit.  And the stage does walk
@@ -205,6 +206,7 @@ def test_alternating_sweeps_give_the_same_trials_bit_for_bit(integrator):
     assert (written[0] == 7.0).all() and not (written[-1] == 7.0).all()
 
 
+@pytest.mark.slow
 def test_chunk_reach_changes_only_how_often_lists_are_rebuilt(monkeypatch):
     """CHUNK_REACH sizes the chunks between neighbour-list rebuilds; a chunk whose
     list went stale is rolled back and redone shorter.  Longer chunks mean fewer

@@ -87,6 +87,7 @@ def test_estimates_recover_the_truth_within_their_intervals():
     assert fit.n_clogged + fit.n_censored == 1500 and not fit.b_at_bound
 
 
+@pytest.mark.slow
 def test_profile_intervals_cover_the_truth_90_percent_of_the_time():
     rng = np.random.default_rng(2021)
     reps, m = 200, 150
@@ -164,6 +165,7 @@ def test_ks_distance_without_timeouts_is_the_full_sample_ecdf_distance():
     assert ks_distance(fit, n, clogged) == pytest.approx(want, abs=1e-12)
 
 
+@pytest.mark.slow
 def test_ks_bootstrap_p_value_is_uniform_under_the_null():
     rng = np.random.default_rng(77)
     reps, m, n_boot = 60, 120, 49

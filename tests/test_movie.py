@@ -67,6 +67,7 @@ def test_show_movie_writes_a_gif_with_every_stored_frame(with_frames, tmp_path):
     assert np.abs(first - last).mean() > 1.0
 
 
+@pytest.mark.slow
 def test_show_movie_default_name(with_frames, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     r = runner.invoke(app, ["show", str(with_frames), "-k", "0", "--movie"])

@@ -57,6 +57,7 @@ def test_two_overlapping_particles_separate_as_the_two_body_ode():
     assert abs(s - (2 - (2 - s0) * math.exp(-t / 3))) < 1e-9
 
 
+@pytest.mark.slow
 def test_clogged_configuration_is_in_force_balance():
     cfg = config(40, solver="exact", half_width=8.0)
     sim = constructed_from_seed(cfg, w_over_d=0.6, g=0.05)

@@ -52,7 +52,7 @@ def test_the_pile_is_at_rest_and_its_fastest_rate_is_of_order_one(pile):
     assert 0.3 < lam < 1.5
 
 
-@pytest.mark.parametrize("integrator", EXPLICIT)
+@pytest.mark.parametrize("integrator", [pytest.param(i, marks=pytest.mark.slow) if i == "rk4" else i for i in EXPLICIT])
 def test_largest_stable_dt_is_the_linear_stability_limit(pile, integrator):
     linear = RK_STABILITY_BOUNDARY[integrator] / pile[2]
     stable, unstable = bisect_dt(lambda dt: not probe(pile, integrator, dt)["stable"], 0.5 * linear, 1.5 * linear, rel=0.02)

@@ -130,6 +130,7 @@ def write(path: Path, text: str) -> Path:
     return path
 
 
+@pytest.mark.slow
 def test_toml_with_archive_axes_makes_one_archive_per_value(tmp_path):
     toml = write(tmp_path / "grid.toml", f"""
 out = "{tmp_path / 'grid.h5'}"
@@ -288,6 +289,7 @@ def test_sweep_writes_exactly_the_plan_and_resume_runs_only_the_missing(tmp_path
     assert open_archive(out).n_trials == 6
 
 
+@pytest.mark.slow
 def test_processes_executor_gives_the_same_trials_as_inline(tmp_path):
     inline = run_sweep(tiny_spec(tmp_path / "a.h5", trials=2), executor="inline")
     procs = run_sweep(tiny_spec(tmp_path / "b.h5", trials=2), executor="processes", workers=2)
@@ -353,6 +355,7 @@ def test_a_second_sweep_on_the_same_archive_is_refused(tmp_path):
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_writing_cost_is_small_next_to_simulation(tmp_path):
     """Even for trials of ~0.2 s, shards and merges cost a small fraction; merges
     are spaced so that they take at most ~1/merge_factor of the time."""
@@ -422,6 +425,7 @@ def _check_partial(out: Path, reference: dict) -> int:
     return n
 
 
+@pytest.mark.slow
 def test_sigkill_at_random_moments_then_resume_equals_an_uninterrupted_sweep(tmp_path):
     w, g, trials = (0.6, 2.0), (0.1, 0.2), 3
     reference_path = tmp_path / "reference.h5"
@@ -454,6 +458,7 @@ def test_sigkill_at_random_moments_then_resume_equals_an_uninterrupted_sweep(tmp
     assert not shard_folder(out).exists()
 
 
+@pytest.mark.slow
 def test_one_launch_of_mixed_conditions_archives_as_trials_end(tmp_path, monkeypatch):
     """The CUDA task path (every missing trial of the archive, conditions mixed,
     in one launch, shard appended as trials end) gives the per-trial results of
@@ -497,6 +502,7 @@ def test_cuda_tasks_group_trials_by_g_largest_first(tmp_path, monkeypatch):
     ]
 
 
+@pytest.mark.slow
 def test_a_launch_killed_midway_continues_its_trials_from_their_checkpoint(tmp_path, monkeypatch):
     """A worker saves its running trials' state; a resumed sweep continues them
     from there (not from the start), and the finished archive equals an

@@ -128,6 +128,7 @@ def test_verify_errors_are_one_line(fresh, tmp_path):
     assert r.exit_code == 2 and "not a hopper archive" in r.output
 
 
+@pytest.mark.slow
 def test_verify_in_worker_processes(copy):
     _tamper(copy, "trials/steps", 2, lambda v: v - 1)
     report = verify_archive(copy, workers=2)
