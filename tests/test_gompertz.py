@@ -13,6 +13,7 @@ from hopper.analysis.gompertz import (
     integrated_unit_hazard,
     ks_bootstrap,
     ks_distance,
+    likelihood_ratio_test,
     sample_counts,
 )
 from hopper.analysis.hazard import hazard_table
@@ -86,6 +87,7 @@ def test_estimates_recover_the_truth_within_their_intervals():
     assert fit.n_clogged + fit.n_censored == 1500 and not fit.b_at_bound
 
 
+@pytest.mark.slow
 def test_profile_intervals_cover_the_truth_90_percent_of_the_time():
     rng = np.random.default_rng(2021)
     reps, m = 200, 150
@@ -163,6 +165,7 @@ def test_ks_distance_without_timeouts_is_the_full_sample_ecdf_distance():
     assert ks_distance(fit, n, clogged) == pytest.approx(want, abs=1e-12)
 
 
+@pytest.mark.slow
 def test_ks_bootstrap_p_value_is_uniform_under_the_null():
     rng = np.random.default_rng(77)
     reps, m, n_boot = 60, 120, 49
@@ -184,6 +187,24 @@ def test_ks_bootstrap_rejects_a_non_gompertz_sample():
     fit = fit_gompertz(n, clogged, N0, intervals=False)
     res = ks_bootstrap(fit, n, clogged, np.full(n.size, float(N0)), 99, rng)
     assert res.ks_p == pytest.approx(0.01) and res.n_boot == 99 and res.ks_d > 0.1
+
+
+def test_likelihood_ratio_p_is_uniform_under_the_true_parameters():
+    """Wilks: data drawn from (h0, b) give p ~ U(0, 1); the fit's own MLE gives p = 1."""
+    rng = np.random.default_rng(7)
+    n0, h0, b = 800.0, 0.012, 0.009
+    lam0 = h0 * math.exp(-n0 * b)
+    ps = []
+    for _ in range(300):
+        n, clogged = sample_counts(lam0, b, np.full(150, n0), rng)
+        fit = fit_gompertz(n, clogged, n0, intervals=False)
+        ps.append(likelihood_ratio_test(fit, n, clogged, h0, b)[1])
+        assert likelihood_ratio_test(fit, n, clogged, fit.h0, fit.b)[1] == pytest.approx(1.0, abs=1e-6)
+    ps = np.array(ps)
+    for q in (0.1, 0.5):  # binomial(300, q): 4 standard deviations
+        assert abs(np.mean(ps < q) - q) < 4 * math.sqrt(q * (1 - q) / 300)
+    # a point far from the truth is rejected
+    assert likelihood_ratio_test(fit, n, clogged, 0.04, 0.0055)[1] < 1e-3
 
 
 # -- hazard -------------------------------------------------------------------------------
@@ -219,4 +240,5 @@ def test_degenerate_sample_with_b_at_its_bound_gives_a_fit_not_a_crash():
     n = np.array([0.0] * 11 + [1.0])
     fit = fit_gompertz(n, np.ones(12, dtype=bool), 100)
     assert fit.b < 0
-    assert np.isnan(fit.h0_ci[0]) or fit.h0_ci[0] >= 0
+    assert fit.h0 == 0.0 and np.isnan(fit.h0_ci).all()  # underflowed: no interval to profile
+    assert fit.b_ci[0] < fit.b < fit.b_ci[1]
