@@ -258,7 +258,9 @@ def test_figures_writes_png_and_pdf(archive_path, tmp_path):
         png, pdf = out / f"{name}.png", out / f"{name}.pdf"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000, name
         assert pdf.read_bytes()[:5] == b"%PDF-", name
-    assert plt.imread(out / "fig3a.png").shape[:2] == (600, 960)
+    # 6.4 x 4 inches at 150 dpi, widened by the legend outside the axes
+    height, width = plt.imread(out / "fig3a.png").shape[:2]
+    assert height == 600 and width > 960
 
 
 def test_figures_of_bad_input_explain(tmp_path):

@@ -9,7 +9,7 @@ skipped with the reason.  With ``paper=True`` the numbers the paper quotes
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import matplotlib
@@ -18,6 +18,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
+from matplotlib.legend import Legend  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.ticker import FormatStrFormatter, LogLocator, NullFormatter  # noqa: E402
 
 from hopper.analysis import reference  # noqa: E402
@@ -32,6 +34,10 @@ G_LABEL = "driving force $g/F_0$ (dimensionless)"
 SOFT_LABEL = r"softness $\delta/d$ (dimensionless)"
 N_LABEL = "particles left in the hopper $N$"
 PAPER_STYLE = {"color": "0.35", "ls": "--", "lw": 1.0}
+WILSON_BARS = "bars: 95% Wilson intervals"
+FIT_SE_BARS = "bars: ± 1 standard error of the fit"
+LEGEND_ROWS = 14
+"""Entries per legend column: more go in further columns (the legend stays within the axes' height)."""
 
 
 class _Styles:
@@ -64,11 +70,40 @@ def _figure() -> tuple[Figure, plt.Axes]:
     return fig, ax
 
 
-def _legend(ax: plt.Axes, title: str | None) -> None:
-    """Legend outside the axes, on the right, so it never hides data."""
-    handles, _ = ax.get_legend_handles_labels()
-    ax.legend(title=title, fontsize=7, title_fontsize=8, ncol=2 if len(handles) > 12 else 1, frameon=False,
-              loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
+def _legend(ax: plt.Axes, title: str | None, extra: list | None = None, loc: str = "upper left",
+            anchor: tuple[float, float] = (1.02, 1.0)) -> Legend:
+    """Legend outside the axes, on the right, so it never hides data, in columns
+    of at most LEGEND_ROWS entries; `extra` handles (labelled artists that are
+    not drawn, e.g. what the symbols mean) come after the axes' own.
+    :func:`_finish` widens the figure so that it never squeezes the axes."""
+    handles, labels = ax.get_legend_handles_labels()
+    handles += list(extra or [])
+    labels += [h.get_label() for h in extra or []]
+    return ax.legend(handles, labels, title=title, fontsize=7, title_fontsize=8, frameon=False, loc=loc,
+                     ncol=max(1, math.ceil(len(handles) / LEGEND_ROWS)), bbox_to_anchor=anchor, borderaxespad=0.0)
+
+
+def _key(label: str, **style) -> Line2D:
+    """A legend entry that is not drawn: what a line or symbol style means."""
+    return Line2D([], [], label=label, **style)
+
+
+def _finish(fig: Figure) -> Figure:
+    """Tidy the axes (:func:`_tidy`), then widen the figure by the width of the
+    legends outside its axes and lay it out, so that the axes keep their size."""
+    _tidy(fig)
+    fig.draw_without_rendering()
+    renderer = fig.canvas.get_renderer()
+    overhang = 0.0
+    for ax in fig.axes:
+        right = ax.get_window_extent(renderer).x1
+        for legend in [c for c in ax.get_children() if isinstance(c, Legend)]:
+            overhang = max(overhang, legend.get_window_extent(renderer).x1 - right)
+    if overhang > 0:
+        width, height = fig.get_size_inches()
+        fig.set_size_inches(width + overhang / fig.dpi, height)
+    fig.tight_layout()
+    return fig
 
 
 def _tidy(fig: Figure) -> Figure:
@@ -133,8 +168,8 @@ def fig3a(a: Analysis, st: _Styles, paper: bool) -> Figure | str:
             ax.plot(xx, fits[g].predict(xx), color=s["color"], lw=1.2)
     ax.set(xlabel=W_LABEL, ylabel=r"clogging probability $P_\mathrm{clog}$", ylim=(-0.03, 1.03))
     _legend(ax, "$g/F_0$")
-    ax.set_title("Fig. 3a: lines are sigmoid fits", fontsize=9)
-    return _tidy(fig)
+    ax.set_title(f"Fig. 3a: lines are sigmoid fits; {WILSON_BARS}", fontsize=9)
+    return _finish(fig)
 
 
 def fig3b(a: Analysis, st: _Styles, paper: bool) -> Figure | str:
@@ -159,14 +194,14 @@ def fig3b(a: Analysis, st: _Styles, paper: bool) -> Figure | str:
         gp = np.geomspace(min(gg[0], 1e-4), max(gg[-1], 3e-2), 200)
         for i, row in enumerate(ref["rows"]):
             ax.plot(gp, sigmoid(np.log(gp), math.log(row["g_centre"]), row["s"]), **PAPER_STYLE,
-                    label="paper Fig. 3b fits, $N_0$ = 800\n(labelled by w/d)" if i == 0 else None)
+                    label="paper Fig. 3b fits (dashed),\n$N_0$ = 800, labelled by w/d" if i == 0 else None)
             ax.annotate(f"{row['w_over_d']:g}", (row["g_centre"], 0.5), fontsize=6, color="0.35",
                         xytext=(2, 2), textcoords="offset points")
     ax.set_xscale("log")
     ax.set(xlabel=G_LABEL, ylabel=r"clogging probability $P_\mathrm{clog}$", ylim=(-0.03, 1.03))
     _legend(ax, "$w/d$")
-    ax.set_title("Fig. 3b: lines are sigmoid fits in ln g", fontsize=9)
-    return _tidy(fig)
+    ax.set_title(f"Fig. 3b: lines are sigmoid fits in ln g; {WILSON_BARS}", fontsize=9)
+    return _finish(fig)
 
 
 # -- Fig. 4: sigmoid parameters vs softness -------------------------------------------
@@ -211,8 +246,8 @@ def fig4a(a: Analysis, st: _Styles, paper: bool) -> Figure | str:
     ax.set_xscale("log")
     ax.set(xlabel=SOFT_LABEL, ylabel=r"sigmoid centre $w/d$ at $P_\mathrm{clog}=1/2$")
     _legend(ax, None)
-    ax.set_title("Fig. 4a: centres of the sigmoid fits", fontsize=9)
-    return _tidy(fig)
+    ax.set_title(f"Fig. 4a: centres of the sigmoid fits; {FIT_SE_BARS}", fontsize=9)
+    return _finish(fig)
 
 
 def _group_rows(rows: list[dict], key: str) -> dict[str, list[dict]]:
@@ -233,8 +268,8 @@ def fig4b(a: Analysis, st: _Styles, paper: bool) -> Figure | str:
     ax.set_xscale("log")
     ax.set(xlabel=SOFT_LABEL, ylabel="sigmoid width $s$ (mean diameters)")
     _legend(ax, None)
-    ax.set_title("Fig. 4b: widths of the sigmoid fits", fontsize=9)
-    return _tidy(fig)
+    ax.set_title(f"Fig. 4b: widths of the sigmoid fits; {FIT_SE_BARS}", fontsize=9)
+    return _finish(fig)
 
 
 # -- Fig. 5: hazard and distribution of N, one figure per g ----------------------------
@@ -292,11 +327,13 @@ def fig5a(a: Analysis, st: _Styles, paper: bool, g: float) -> Figure | str:
     if shown:
         ax.set_ylim(min(shown) / 5, min(1.5, 3 * max(shown)))
     ax.set(xlabel=N_LABEL, ylabel=f"P(clog in the next {HAZARD_WIDTH} particles out)")
-    _legend(ax, "$w/d$")
-    extra = "; dashed: paper Fig. 5 fit" if paper and any(
-        _paper_gompertz(c.w_over_d, g, c.n_particles) for c, _ in conds) else ""
-    ax.set_title(f"Fig. 5a, $g/F_0$ = {_g_text(g)}: lines are Gompertz fits{extra}", fontsize=9)
-    return _tidy(fig)
+    keys = [_key("observed (bins with a clog)", color="k", marker="o", ls="none", ms=4),
+            _key("Gompertz fit", color="k", lw=1.2)]
+    if paper and any(_paper_gompertz(c.w_over_d, g, c.n_particles) for c, _ in conds):
+        keys.append(_key("paper Fig. 5 Gompertz fit", color="k", ls="--", lw=1.0))
+    _legend(ax, "$w/d$ (colour)", keys)
+    ax.set_title(f"Fig. 5a, $g/F_0$ = {_g_text(g)}: hazard; {WILSON_BARS}", fontsize=9)
+    return _finish(fig)
 
 
 def fig5b(a: Analysis, st: _Styles, paper: bool, g: float) -> Figure | str:
@@ -328,11 +365,14 @@ def fig5b(a: Analysis, st: _Styles, paper: bool, g: float) -> Figure | str:
     ax.axvline(0, color="0.8", lw=0.6)
     ax.set_ylim(bottom=0)
     ax.set(xlabel=N_LABEL + r"  (left of 0: $P$(no clog)/50)", ylabel="probability per particle $P(N)$")
-    _legend(ax, "$w/d$")
-    extra = "; dashed: paper Fig. 5 fit" if paper and any(
-        _paper_gompertz(c.w_over_d, g, c.n_particles) for c, _ in conds) else ""
-    ax.set_title(f"Fig. 5b, $g/F_0$ = {_g_text(g)}: lines are Gompertz fits{extra}", fontsize=9)
-    return _tidy(fig)
+    keys = [_key("filled: N at the clog (histogram)", color="k", marker="o", ls="none", ms=4),
+            _key("open, left of 0: P(no clog)/50 observed", color="k", marker="o", mfc="none", ls="none", ms=6),
+            _key("line: Gompertz pdf;\nsegment: its P(no clog)/50", color="k", lw=1.2)]
+    if paper and any(_paper_gompertz(c.w_over_d, g, c.n_particles) for c, _ in conds):
+        keys.append(_key("paper Fig. 5 Gompertz fit", color="k", ls="--", lw=1.0))
+    _legend(ax, "$w/d$ (colour)", keys)
+    ax.set_title(f"Fig. 5b, $g/F_0$ = {_g_text(g)}: distribution of N at the clog; no error bars", fontsize=9)
+    return _finish(fig)
 
 
 # -- Figs. 6 and 7: Gompertz parameters ------------------------------------------------
@@ -370,7 +410,7 @@ def _gompertz_figure(a: Analysis, st: _Styles, paper: bool, param: str, versus: 
     if paper and a.n_particles_values == [ref["n_particles"]]:
         xs = [r["w_over_d"] for r in ref["rows"]] if versus == "w_over_d" else [ref["g"]] * len(ref["rows"])
         ax.errorbar(xs, [r[param] for r in ref["rows"]], yerr=[r[param + "_err"] for r in ref["rows"]], ls="none",
-                    marker="x", color="0.3", capsize=2, label=f"paper Fig. 5 ($g/F_0$ = {ref['g']:g})")
+                    marker="x", color="0.3", capsize=2, label=f"paper Fig. 5 ($g/F_0$ = {ref['g']:g}), ± its error")
     if versus == "g":
         gg = np.geomspace(min(a.conditions, key=lambda c: c.g).g, max(a.conditions, key=lambda c: c.g).g, 50)
         if param == "b":
@@ -394,9 +434,9 @@ def _gompertz_figure(a: Analysis, st: _Styles, paper: bool, param: str, versus: 
     fig_no = {"w_over_d": "6", "g": "7"}[versus] + {"b": "a", "h0": "b"}[param]
     note = f"; {dropped} fit(s) with {param} <= 0 not shown" if dropped else ""
     ticks = "; ticks at the bottom: $P_\\mathrm{clog} = 1/2$ by the sigmoid fits" if param == "h0" else ""
-    ax.set_title(f"Fig. {fig_no}: {int(round(100 * _level(a)))}% profile-likelihood intervals{note}\n"
+    ax.set_title(f"Fig. {fig_no}: bars: {int(round(100 * _level(a)))}% profile-likelihood intervals{note}\n"
                  f"(series offset slightly in x for legibility{ticks})", fontsize=8)
-    return _tidy(fig)
+    return _finish(fig)
 
 
 def _level(a: Analysis) -> float:
@@ -449,13 +489,17 @@ def fig9a(a: Analysis, st: _Styles, paper: bool) -> Figure | str:
         ax.errorbar([c.w_over_d for c in cs], [c.arch_mean for c in cs],
                     yerr=[0 if not np.isfinite(c.arch_se) else c.arch_se for c in cs], ls="none", capsize=2, ms=5,
                     label=_g_text(g), **st.g(g))
+    top = max(c.arch_mean + (c.arch_se if np.isfinite(c.arch_se) else 0.0) for cs in groups.values() for c in cs)
     if paper:
         ref = reference.load()["arch_plateau"]
-        ax.plot(ref["w_over_d_range"], [ref["mean_arch_size"]] * 2, **PAPER_STYLE, label="paper: plateau at 3")
+        ax.plot(ref["w_over_d_range"], [ref["mean_arch_size"]] * 2, **PAPER_STYLE, label="paper: plateau at 3 (dashed)")
+        top = max(top, ref["mean_arch_size"])
+    # from 0, so that the axis shows sizes, not magnified differences between them
+    ax.set_ylim(0.0, 1.15 * top)
     ax.set(xlabel=W_LABEL, ylabel="mean arch size (particles)")
     _legend(ax, "$g/F_0$")
-    ax.set_title("Fig. 9a: mean size of the clogging arch", fontsize=9)
-    return _tidy(fig)
+    ax.set_title("Fig. 9a: mean size of the clogging arch; bars: ± 1 standard error of the mean", fontsize=9)
+    return _finish(fig)
 
 
 FIGURES: dict[str, Callable] = {
@@ -463,6 +507,20 @@ FIGURES: dict[str, Callable] = {
     "fig7a": fig7a, "fig7b": fig7b, "fig9a": fig9a,
 }
 PER_G_FIGURES: dict[str, Callable] = {"fig5a": fig5a, "fig5b": fig5b}
+
+
+def build_figures(analysis: Analysis, paper: bool = False) -> Iterator[tuple[str, Figure | str]]:
+    """Every figure, laid out, as (name, Figure), or (name, why it is skipped),
+    by name, each drawn when the iteration reaches it; Fig. 5a/5b once per g, as
+    fig5a_g<g> when there are several.  The caller closes the figures
+    (``plt.close``)."""
+    st = _Styles(analysis)
+    jobs = [(name, lambda f=f: f(analysis, st, paper)) for name, f in FIGURES.items()]
+    for g in st.gs:
+        suffix = f"_g{g:.0e}" if len(st.gs) > 1 else ""
+        jobs += [(name + suffix, lambda f=f, g=g: f(analysis, st, paper, g)) for name, f in PER_G_FIGURES.items()]
+    for name, job in sorted(jobs, key=lambda j: j[0]):
+        yield name, job()
 
 
 def make_figures(analysis: Analysis, out_dir: str | Path, paper: bool = False,
@@ -478,35 +536,29 @@ def make_figures(analysis: Analysis, out_dir: str | Path, paper: bool = False,
                             "draw one N0 at a time (--particles)")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    st = _Styles(analysis)
-    jobs = [(name, lambda f=f: f(analysis, st, paper)) for name, f in FIGURES.items()]
-    for g in st.gs:
-        suffix = f"_g{g:.0e}" if len(st.gs) > 1 else ""
-        jobs += [(name + suffix, lambda f=f, g=g: f(analysis, st, paper, g)) for name, f in PER_G_FIGURES.items()]
     written, skipped = [], []
-    for name, job in sorted(jobs):
-        fig = job()
+    for name, fig in build_figures(analysis, paper):
         if isinstance(fig, str):
             skipped.append(f"{name}: {fig}")
             continue
-        fig.tight_layout()
-        for ext in formats:
-            path = out / f"{name}.{ext}"
-            fig.savefig(path)
-            written.append(path)
-        plt.close(fig)
+        try:
+            for ext in formats:
+                path = out / f"{name}.{ext}"
+                fig.savefig(path)
+                written.append(path)
+        finally:
+            plt.close(fig)
     return written, skipped
 
 
-def configurations_figure(analyses: list[tuple[str, Analysis]], out_dir: str | Path,
-                          formats: tuple[str, ...] = ("png", "pdf")) -> list[Path]:
+def configurations_plot(analyses: list[tuple[str, Analysis]]) -> Figure | None:
     """P_clog vs w/d with sigmoid fits, one colour per configuration (e.g. the
     N-dependence: the same hopper with 100, 200 and 800 particles), one marker per
-    g; written as p_clog_by_configuration.*.  Returns the paths ([] if fewer than
-    two configurations have a curve)."""
+    g, explained by two legends (colours, markers); None if fewer than two
+    configurations have a curve.  The caller closes the figure."""
     curves = [(label, a, g, cs) for label, a in analyses for g, cs in _by(a.conditions, "g").items() if len(cs) >= 2]
     if len({label for label, *_ in curves}) < 2:
-        return []
+        return None
     colours = plt.get_cmap("tab10")
     markers = "os^Dv<>p"
     gs = sorted({g for *_, g, _ in curves}, reverse=True)
@@ -517,22 +569,41 @@ def configurations_figure(analyses: list[tuple[str, Analysis]], out_dir: str | P
         x = np.array([c.w_over_d for c in cs])
         p = np.array([c.p_clog for c in cs])
         ax.errorbar(x, p, yerr=_asymmetric(p, [c.p_low for c in cs], [c.p_high for c in cs]), ls="none", capsize=2,
-                    ms=5, marker=marker, color=colour, label=f"{label}, g = {_g_text(g)}")
+                    ms=5, marker=marker, color=colour)
         fit = next((r.fit for r in a.sigmoid_w if r.fixed == g and r.fit is not None), None)
         if fit is not None:
             xx = np.linspace(x.min(), x.max(), 200)
             ax.plot(xx, fit.predict(xx), color=colour, lw=1.2)
     ax.set(xlabel=W_LABEL, ylabel=r"clogging probability $P_\mathrm{clog}$", ylim=(-0.03, 1.03))
-    _legend(ax, "configuration")
-    ax.set_title("P_clog by configuration: lines are sigmoid fits", fontsize=9)
-    fig = _tidy(fig)
-    fig.tight_layout()
+    by_colour = [_key(label, color=colours(i % 10), marker="s", ls="-", ms=5) for i, label in enumerate(labels)]
+    by_marker = [_key(_g_text(g), color="0.3", marker=markers[i % len(markers)], ls="none", ms=5)
+                 for i, g in enumerate(gs)]  # fmt: skip
+    first = ax.legend(handles=by_colour, title="configuration (colour)", fontsize=7, title_fontsize=8, frameon=False,
+                      loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
+    ax.add_artist(first)
+    first.set_clip_on(False)  # add_artist clips to the axes; layouts then leave the legend out
+    ax.legend(handles=by_marker, title="$g/F_0$ (marker)", fontsize=7, title_fontsize=8, frameon=False,
+              loc="lower left", bbox_to_anchor=(1.02, 0.0), borderaxespad=0.0,
+              ncol=max(1, math.ceil(len(by_marker) / (LEGEND_ROWS - len(by_colour) - 2))))
+    ax.set_title(f"P_clog by configuration: lines are sigmoid fits; {WILSON_BARS}", fontsize=9)
+    return _finish(fig)
+
+
+def configurations_figure(analyses: list[tuple[str, Analysis]], out_dir: str | Path,
+                          formats: tuple[str, ...] = ("png", "pdf")) -> list[Path]:
+    """Write :func:`configurations_plot` as p_clog_by_configuration.*; returns the
+    paths ([] if fewer than two configurations have a curve)."""
+    fig = configurations_plot(analyses)
+    if fig is None:
+        return []
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = []
-    for ext in formats:
-        path = out / f"p_clog_by_configuration.{ext}"
-        fig.savefig(path)
-        paths.append(path)
-    plt.close(fig)
+    try:
+        for ext in formats:
+            path = out / f"p_clog_by_configuration.{ext}"
+            fig.savefig(path)
+            paths.append(path)
+    finally:
+        plt.close(fig)
     return paths
