@@ -37,6 +37,9 @@ def speed(
     out: Path = typer.Option(Path("bench"), "--out", "-o", help="Folder for bench_speed.json and bench_speed.png."),
 ) -> None:
     """Particle-steps per second against trials per launch and against N."""
+    from hopper.warp_setup import init_warp
+
+    init_warp()
     from hopper.bench import speed_suite, write_report
     from hopper.campaign import git_commit
     from hopper.engine import resolve_device
@@ -132,6 +135,9 @@ def accuracy(
     import math
     import os
 
+    from hopper.warp_setup import init_warp
+
+    init_warp()
     from hopper.accuracy import BenchSetting, Method, accuracy_suite, default_methods, key_campaign_methods, write_accuracy_report
     from hopper.campaign import git_commit
     from hopper.engine import resolve_device
@@ -213,6 +219,9 @@ def stability(
     on a settled pile and on a lone small particle, and float32's speed floor (CPU)."""
     import json
 
+    from hopper.warp_setup import init_warp
+
+    init_warp()
     from hopper.accuracy import INTEGRATORS, _json_safe, convergence, float32_floor, stability_table
     from hopper.campaign import git_commit
 

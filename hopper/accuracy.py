@@ -694,6 +694,9 @@ def pareto_front(costs: Sequence[float], errors: Sequence[float]) -> list[int]:
 
 
 def _worker(args):
+    from hopper.warp_setup import init_warp
+
+    init_warp()
     kind, setting, method, piles, seeds = args
     if kind == "trajectory":
         return trajectory_point(setting, method, piles)

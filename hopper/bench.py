@@ -168,6 +168,9 @@ def rebuild_parts(sim, repeats: int = 20) -> dict:
 def _timed_point(args) -> dict:
     """Worker body for :func:`worker_scaling`: one speed point, with wall-clock
     stamps of its timed region so concurrent workers can be aggregated."""
+    from hopper.warp_setup import init_warp
+
+    init_warp()
     config_json, device, n_particles, steps, barrier = args
     row = speed_point(SimConfig.from_json(config_json), device, n_particles, 1, steps, before_timing=barrier.wait)
     row["end_time"] = time.time()

@@ -66,6 +66,10 @@ def provenance(device: str, precision: str, command_line: str | None = None) -> 
     """Where and how trials were made (DESIGN.md §5)."""
     import warp as wp
 
+    from hopper.warp_setup import init_warp
+
+    init_warp()
+
     from hopper.engine import resolve_device
 
     dev = resolve_device(device)
@@ -107,6 +111,9 @@ def next_seeds(existing: dict[str, np.ndarray] | None, w_over_d: float, g: float
 
 def _run_batch(config_json: str, specs: Sequence[TrialSpec], device: str, save_every: int | None = None) -> list[TrialResult]:
     """Worker entry point (a separate process on the CPU)."""
+    from hopper.warp_setup import init_warp
+
+    init_warp()
     return Simulation(SimConfig.from_json(config_json), specs, device, save_every=save_every).run()
 
 

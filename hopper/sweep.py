@@ -615,7 +615,9 @@ def run_task(task: Task) -> TaskReport:
     from hopper.campaign import ThrottledFlush
     from hopper.engine import Simulation, TrialSpec
     from hopper.outcomes import UNSTABLE
+    from hopper.warp_setup import init_warp
 
+    init_warp()
     if not os.path.isdir(task.shard_dir):
         raise SweepError(
             f"shard folder {task.shard_dir} does not exist on worker {platform.node()}: "
@@ -1150,7 +1152,9 @@ def run_sweep(
     """
     from hopper.archive import append_trials, open_archive
     from hopper.engine import resolve_device
+    from hopper.warp_setup import init_warp
 
+    init_warp()
     if not isinstance(workers, int) or workers < 1:
         raise SweepError(f"workers must be a positive integer, got {workers!r}")
     if batch is not None and (not isinstance(batch, int) or batch < 1):

@@ -114,7 +114,9 @@ def _replay(config_json: str, specs: list[tuple[float, float, int]], device: str
     """Worker entry point: run the trials (w/d, g, seed) on device, as one batch."""
     from hopper.config import SimConfig
     from hopper.engine import Simulation, TrialSpec
+    from hopper.warp_setup import init_warp
 
+    init_warp()
     return Simulation(SimConfig.from_json(config_json), [TrialSpec(*s) for s in specs], device).run()
 
 
@@ -122,9 +124,9 @@ def _available(device: str) -> tuple[str | None, str]:
     """(device to replay on, '') or (None, why not)."""
     import warp as wp
 
-    import hopper.engine  # noqa: F401  (sets Warp's log level)
+    from hopper.warp_setup import init_warp
 
-    wp.init()
+    init_warp()
     kind = device.split(":")[0]
     if kind == "cpu":
         return "cpu", ""
@@ -153,7 +155,7 @@ def verify_archive(
     """
     import warp as wp
 
-    import hopper.engine  # noqa: F401  (sets Warp's log level before wp.init)
+    from hopper.warp_setup import init_warp
 
     campaign = open_archive(path)
     n = campaign.n_trials
@@ -173,7 +175,7 @@ def verify_archive(
         for k in indices
     }
 
-    wp.init()
+    init_warp()
     warned: set[str] = set()
     for k in indices:
         prov = campaign.appends[int(t["append_index"][k])]
