@@ -50,11 +50,12 @@ LOG_PROGRESS_EVERY = 60.0
 
 
 class LogProgress:
-    """What rich's Progress offers the CLI (add_task, advance, console), for a
-    stderr that is a file: rich draws no live bar there and would print only the
-    final state, leaving an hours-long campaign's log silent.  Prints one line per
-    task at most every LOG_PROGRESS_EVERY seconds and when a task completes:
-    done / total, elapsed time and a linear estimate of the time left."""
+    """What rich's Progress offers the CLI (add_task, advance, update, console),
+    for a stderr that is a file: rich draws no live bar there and would print
+    only the final state, leaving an hours-long campaign's log silent.  Prints
+    one line per task at most every LOG_PROGRESS_EVERY seconds and when a task
+    completes: done / total, the task's `running` field if any, elapsed time and
+    a linear estimate of the time left."""
 
     def __init__(self, console: Console, every: float = LOG_PROGRESS_EVERY, clock=time.monotonic):
         self.console, self.every, self.clock = console, every, clock
@@ -66,20 +67,34 @@ class LogProgress:
     def __exit__(self, *exc) -> None:
         return None
 
-    def add_task(self, description: str, total: int) -> int:
+    def add_task(self, description: str, total: float, unit: str = "trials", **fields) -> int:
         now = self.clock()
-        self.tasks.append({"description": description, "total": total, "done": 0, "start": now, "last": now})
+        self.tasks.append({"description": description, "total": total, "done": 0, "unit": unit, "fields": fields,
+                           "start": now, "last": now})  # fmt: skip
         return len(self.tasks) - 1
 
-    def advance(self, task: int, n: int = 1) -> None:
+    def advance(self, task: int, n: float = 1) -> None:
+        self.tasks[task]["done"] += n
+        self._report(self.tasks[task])
+
+    def update(self, task: int, completed: float | None = None, **fields) -> None:
         t = self.tasks[task]
-        t["done"] += n
+        if completed is not None:
+            t["done"] = completed
+        t["fields"].update(fields)
+        self._report(t)
+
+    def _report(self, t: dict) -> None:
         now = self.clock()
-        if now - t["last"] < self.every and t["done"] < t["total"]:
+        complete = t["done"] >= t["total"]
+        if t.get("reported_complete") or (now - t["last"] < self.every and not complete):
             return
-        t["last"] = now
+        t["last"], t["reported_complete"] = now, complete
         elapsed = now - t["start"]
-        line = f"{t['description']}: {t['done']}/{t['total']} trials, {_hms(elapsed)} elapsed"
+        line = f"{t['description']}: {int(t['done'] + 1e-9)}/{t['total']} {t['unit']}"
+        if t["fields"].get("running") and t["done"] < t["total"]:
+            line += f" ({t['fields']['running']})"
+        line += f", {_hms(elapsed)} elapsed"
         if 0 < t["done"] < t["total"]:
             line += f", ~{_hms(elapsed * (t['total'] - t['done']) / t['done'])} left"
         self.console.print(line, highlight=False, soft_wrap=True)
@@ -91,14 +106,83 @@ def _hms(seconds: float) -> str:
 
 
 def trial_progress():
-    """A progress display for trials on stderr: rich's live bar on a terminal,
-    LogProgress's periodic lines otherwise."""
+    """A progress display for trials on stderr: rich's live bar on a terminal
+    (trials done, particles out of the running ones, elapsed time and the time
+    left), LogProgress's periodic lines otherwise.  Drive it with TrialBar."""
     if err_console.is_terminal:
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-        columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+        columns = (TextColumn("[bold]{task.description}"), BarColumn(bar_width=20), TextColumn("{task.fields[count]}"),
+                   TextColumn("{task.fields[running]}"), TimeElapsedColumn(), TextColumn("eta"), TimeRemainingColumn())
         return Progress(*columns, console=err_console, transient=False)
     return LogProgress(err_console)
+
+
+class TrialBar:
+    """One progress task for a run of `total` trials: whole trials ended
+    (:meth:`ended`) and the particles out of those still running
+    (:meth:`in_trial`, a :data:`hopper.progress.ProgressSink`), so that the bar
+    and its time left move within long trials, not only when one ends.  A
+    running trial counts as the fraction n/N0 of its particles out."""
+
+    def __init__(self, progress, description: str, total: int):
+        self.progress, self.total = progress, total
+        self.done = 0
+        self.running: dict = {}
+        self.finished: set = set()
+        self.task = progress.add_task(description, total=total, count=f"0/{total} trials", running="")
+
+    def ended(self, keys) -> None:
+        """Trials (w/d, g, seed) that ended (archived or failed)."""
+        keys = list(keys)
+        for key in keys:
+            self.running.pop(key, None)
+            self.finished.add(key)
+        self.done += len(keys)
+        self._show()
+
+    def in_trial(self, key, n_out: int, n_particles: int, settling: bool) -> None:
+        if key in self.finished:  # a report that arrived after the trial's result
+            return
+        self.running[key] = (n_out, n_particles, settling)
+        self._show()
+
+    def _show(self) -> None:
+        flowing = [(n, n0) for n, n0, settling in self.running.values() if not settling]
+        parts = []
+        if flowing:
+            out, of = sum(n for n, _ in flowing), sum(n0 for _, n0 in flowing)
+            parts.append(f"{len(flowing)} flowing: {out}/{of} out")
+        if len(flowing) < len(self.running):
+            parts.append(f"{len(self.running) - len(flowing)} settling")
+        partial = sum(n / n0 for n, n0 in flowing if n0)
+        self.progress.update(self.task, completed=min(self.total, self.done + partial),
+                             count=f"{self.done}/{self.total} trials", running=", ".join(parts))
+
+
+class frame_progress:
+    """A context for rendering `total` frames: yields progress(done, total) for
+    :func:`hopper.render.render_movie`; rich's bar on a terminal (cleared at the
+    end), LogProgress's lines otherwise."""
+
+    def __init__(self, description: str, total: int):
+        self.description, self.total = description, total
+
+    def __enter__(self):
+        if err_console.is_terminal:
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+            self.bar = Progress(TextColumn("{task.description}"), BarColumn(bar_width=24), MofNCompleteColumn(),
+                                TextColumn("frames"), TimeElapsedColumn(), TextColumn("eta"), TimeRemainingColumn(),
+                                console=err_console, transient=True)  # fmt: skip
+        else:
+            self.bar = LogProgress(err_console)
+        self.bar.__enter__()
+        task = self.bar.add_task(self.description, total=self.total, **({} if err_console.is_terminal else {"unit": "frames"}))
+        return lambda done, total: self.bar.update(task, completed=done)
+
+    def __exit__(self, *exc):
+        return self.bar.__exit__(*exc)
 
 
 def warn_seed_holes(paths, leading_seeds: bool) -> None:

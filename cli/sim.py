@@ -11,7 +11,7 @@ import numpy as np
 import typer
 from rich.table import Table
 
-from hopper.cli.common import command_line, console, err_console, fail, trial_progress, user_errors
+from hopper.cli.common import TrialBar, command_line, console, err_console, fail, trial_progress, user_errors
 
 
 def build_config(
@@ -136,15 +136,14 @@ def sim(
     n_workers = workers or os.cpu_count() or 1
     n_workers = min(n_workers, trials)
 
-    done = []
-    with trial_progress() as bar:
-        task = bar.add_task(f"w/d={w_over_d:g} g={g:g} N={cfg.scene.n_particles}", total=trials)
+    with trial_progress() as progress:
+        bar = TrialBar(progress, f"w/d={w_over_d:g} g={g:g} N={cfg.scene.n_particles}", trials)
 
         def on_done(results):
-            done.extend(results)
-            bar.advance(task, len(results))
+            bar.ended((r.w_over_d, r.g, r.seed) for r in results)
 
-        summary = run_campaign(cfg, specs, device, n_workers, batch, out, prov, on_done, save_every=save_every)
+        summary = run_campaign(cfg, specs, device, n_workers, batch, out, prov, on_done, save_every=save_every,
+                               on_progress=bar.in_trial)
     console.print(summary_table(summary.results, f"{out.name}: this run"))
     console.print(f"{len(summary.results)} trials appended to {out}")
     rate = summary.particle_steps / max(summary.wall_time, 1e-9)

@@ -10,7 +10,7 @@ from typing import List, Optional
 import typer
 from rich.table import Table
 
-from hopper.cli.common import command_line, console, err_console, fail, trial_progress, user_errors
+from hopper.cli.common import TrialBar, command_line, console, err_console, fail, trial_progress, user_errors
 
 LIST_HELP = "'a,b,c', a range 'start:stop:num' or 'start:stop:num:log'"
 
@@ -134,22 +134,27 @@ def sweep(
         console.print(_plan_table(spec, survey(spec, shard_dir)))
         return
 
-    with trial_progress() as bar:
+    with trial_progress() as progress:
         state = {}
 
         def on_start(outcomes):
             total = sum(o.planned - o.present_before for o in outcomes)
-            state["task"] = bar.add_task(f"sweep {Path(spec.out).name}", total=total)
+            state["bar"] = TrialBar(progress, f"sweep {Path(spec.out).name}", total)
             for o in outcomes:
                 if o.checkpointed:
-                    bar.console.print(f"{o.plan.path.name}: {o.checkpointed} trials continue from checkpoints", highlight=False)
+                    progress.console.print(f"{o.plan.path.name}: {o.checkpointed} trials continue from checkpoints", highlight=False)
 
         def on_report(report):
-            bar.advance(state["task"], len(report.trials) + len(report.failures))
+            state["bar"].ended((t.w_over_d, t.g, t.seed) for t in report.trials + report.failures)
+
+        def on_progress(*report):
+            if "bar" in state:
+                state["bar"].in_trial(*report)
 
         summary = run_sweep(
             spec, device=device, workers=n_workers, batch=batch, executor=executor, scheduler=scheduler,
             shard_root=shard_dir, resume=resume, command_line=command_line(), on_start=on_start, on_report=on_report,
+            on_progress=on_progress,
         )  # fmt: skip
 
     from hopper.cli.sim import summary_table

@@ -110,11 +110,23 @@ def next_seeds(existing: dict[str, np.ndarray] | None, w_over_d: float, g: float
 
 
 def _run_batch(config_json: str, specs: Sequence[TrialSpec], device: str, save_every: int | None = None) -> list[TrialResult]:
-    """Worker entry point (a separate process on the CPU)."""
+    """Worker entry point (a separate process on the CPU); reports in-trial
+    progress to :func:`hopper.progress.worker_sink` when the pool set one."""
+    from hopper.progress import worker_sink
     from hopper.warp_setup import init_warp
 
     init_warp()
-    return Simulation(SimConfig.from_json(config_json), specs, device, save_every=save_every).run()
+    config = SimConfig.from_json(config_json)
+    return Simulation(config, specs, device, save_every=save_every).run(progress=_meter(config, specs, worker_sink()))
+
+
+def _meter(config: SimConfig, specs: Sequence[TrialSpec], sink):
+    """Simulation.run's `progress` for a batch: particles out per trial to `sink` (None: no callback)."""
+    if sink is None:
+        return None
+    from hopper.progress import TrialMeter
+
+    return TrialMeter([(s.w_over_d, s.g, s.seed) for s in specs], config.scene.n_particles, sink)
 
 
 FLUSH_SECONDS = 20.0
@@ -161,12 +173,15 @@ def run_campaign(
     provenance_info: dict | None = None,
     on_trials_done: Callable[[list[TrialResult]], None] | None = None,
     save_every: int | None = None,
+    on_progress: Callable[[tuple[float, float, int], int, int, bool], None] | None = None,
 ) -> CampaignSummary:
     """Run trials in batches, archiving each finished batch at once.
 
     Unstable trials are never archived; they are returned in `failures`.
     save_every: store every particle's position every this many steps (frames,
     for `hopper show --movie`; see :class:`~hopper.engine.Simulation`).
+    on_progress: a :data:`hopper.progress.ProgressSink`, told the particles out
+    of each running trial, from worker processes too, about twice a second.
     """
     from hopper.archive import append_trials
 
@@ -190,15 +205,24 @@ def run_campaign(
     if workers <= 1 or device.startswith("cuda") or len(batches) == 1:
         for batch in batches:
             ended = ThrottledFlush(finish)  # archive trials as they end
-            Simulation(config, batch, device, save_every=save_every).run(on_finished=ended)
+            sim = Simulation(config, batch, device, save_every=save_every)
+            sim.run(on_finished=ended, progress=_meter(config, batch, on_progress))
             ended.close()
     else:
+        from hopper.progress import ProgressRelay
+
         ctx = multiprocessing.get_context("spawn")
-        with futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        relay = ProgressRelay(ctx, on_progress)
+        with futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=relay.initializer,
+                                         initargs=relay.initargs) as pool:  # fmt: skip
             pending = {pool.submit(_run_batch, config.to_json(), batch, device, save_every) for batch in batches}
             try:
-                for fut in futures.as_completed(pending):
-                    finish(fut.result())
+                waiting = set(pending)
+                while waiting:
+                    done, waiting = futures.wait(waiting, timeout=0.25, return_when=futures.FIRST_COMPLETED)
+                    relay.drain()
+                    for fut in done:
+                        finish(fut.result())
             except BaseException:
                 for fut in pending:
                     fut.cancel()

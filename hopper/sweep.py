@@ -615,9 +615,12 @@ def run_task(task: Task) -> TaskReport:
     from hopper.campaign import ThrottledFlush
     from hopper.engine import Simulation, TrialSpec
     from hopper.outcomes import UNSTABLE
+    from hopper.progress import TrialMeter, worker_sink
+
     from hopper.warp_setup import init_warp
 
     init_warp()
+    sink = worker_sink()
     if not os.path.isdir(task.shard_dir):
         raise SweepError(
             f"shard folder {task.shard_dir} does not exist on worker {platform.node()}: "
@@ -649,7 +652,14 @@ def run_task(task: Task) -> TaskReport:
         sim = Simulation(config, batch, device)
         report.resumed += _resume_from_checkpoints(sim, task.checkpoints, task.config_json, device)
         saver = _Checkpointer(shard[: -len(".h5")] + CHECKPOINT_SUFFIX, task.config_json, device, ended)
-        sim.run(on_finished=ended, progress=lambda status, remaining: saver.maybe(sim))
+        meter = TrialMeter([(t.w_over_d, t.g, t.seed) for t in batch], config.scene.n_particles, sink) if sink else None
+
+        def progress(status, remaining, sim=sim, saver=saver, meter=meter):
+            saver.maybe(sim)
+            if meter is not None:
+                meter(status, remaining)
+
+        sim.run(on_finished=ended, progress=progress)
         ended.close()
         saver.remove()
     report.sim_seconds = time.perf_counter() - t_start - report.write_seconds
@@ -973,20 +983,34 @@ def _dask_client(workers: int, scheduler: str | None, timeout: float) -> Iterato
         yield client
 
 
-def _execute(tasks: list[Task], executor: str, workers: int, client: Any = None) -> Iterator[TaskReport]:
-    """Run tasks, yielding each report as its task ends (any order)."""
+def _execute(tasks: list[Task], executor: str, workers: int, client: Any = None, on_progress=None) -> Iterator[TaskReport]:
+    """Run tasks, yielding each report as its task ends (any order); in-trial
+    progress goes to `on_progress` (inline and processes executors)."""
+    from hopper.progress import ProgressRelay, set_worker_sink, worker_sink
+
     if executor == "inline":
-        for task in tasks:
-            yield run_task(task)
+        before = worker_sink()
+        set_worker_sink(on_progress)
+        try:
+            for task in tasks:
+                yield run_task(task)
+        finally:
+            set_worker_sink(before)
         return
     if executor == "processes":
         import concurrent.futures as futures
 
-        pool = futures.ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+        ctx = multiprocessing.get_context("spawn")
+        relay = ProgressRelay(ctx, on_progress)
+        pool = futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=relay.initializer,
+                                           initargs=relay.initargs)  # fmt: skip
         try:
-            pending = [pool.submit(run_task, t) for t in tasks]
-            for fut in futures.as_completed(pending):
-                yield fut.result()
+            waiting = {pool.submit(run_task, t) for t in tasks}
+            while waiting:
+                done, waiting = futures.wait(waiting, timeout=0.25, return_when=futures.FIRST_COMPLETED)
+                relay.drain()
+                for fut in done:
+                    yield fut.result()
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
         return
@@ -1135,6 +1159,7 @@ def run_sweep(
     connect_timeout: float = 30.0,
     on_start: Callable[[list[CampaignOutcome]], None] | None = None,
     on_report: Callable[[TaskReport], None] | None = None,
+    on_progress: Callable[[tuple[float, float, int], int, int, bool], None] | None = None,
 ) -> SweepSummary:
     """Run (or resume) a sweep; see the module docstring.
 
@@ -1147,6 +1172,8 @@ def run_sweep(
         connect_timeout: seconds to wait for the Dask scheduler.
         on_start(outcomes): called once planning is done (before any trial runs).
         on_report(report): called as each task ends.
+        on_progress: a :data:`hopper.progress.ProgressSink`, told the particles
+            out of each running trial (inline and processes executors; not Dask).
 
     Raises SweepError, ConfigError, ArchiveError (one-line messages).
     """
@@ -1260,7 +1287,7 @@ def run_sweep(
 
         try:
             if order:
-                for report in _execute(order, executor, workers, client):
+                for report in _execute(order, executor, workers, client, on_progress):
                     if report.shard is not None:
                         if not os.path.exists(report.shard):
                             raise SweepError(
