@@ -211,3 +211,46 @@ def warn_seed_holes(paths, leading_seeds: bool) -> None:
             "as unstable): finish with `hopper sweep --resume`, or analyse with --leading-seeds",
             highlight=False, soft_wrap=True,
         )
+
+
+def print_table(table, keep: int = 0, out: Console | None = None) -> None:
+    """Print a rich Table on `out` (default: stdout's console) without wrapping or
+    cutting a number: when its natural width is more than the console's, its
+    title and then several tables of the same rows, each with the first `keep`
+    columns (the row's key, e.g. w/d, g, N0) and as many of the others as fit
+    (columns empty on every row left out)."""
+    from rich.measure import Measurement
+    from rich.table import Table
+
+    out = out or console
+    columns = table.columns
+
+    def part(indices: list[int], title) -> Table:
+        t = Table(title=title, box=table.box, show_lines=table.show_lines)
+        for i in indices:
+            c = columns[i]
+            t.add_column(c.header, justify=c.justify, no_wrap=True, overflow="fold")
+        for row in zip(*(list(columns[i].cells) for i in indices)):
+            t.add_row(*row)
+        return t
+
+    unbounded = out.options.update_width(100_000)
+
+    def width(indices: list[int]) -> int:
+        return Measurement.get(out, unbounded, part(indices, None)).maximum
+
+    every = list(range(len(columns)))
+    if width(every) <= out.width or len(columns) <= keep + 1:
+        groups = [every[keep:]]
+    else:
+        # a column with nothing in it (e.g. notes on no row) is left out of the parts
+        rest = [i for i in every[keep:] if any(str(cell).strip() for cell in columns[i].cells)]
+        groups = [[]]
+        for i in rest:
+            if groups[-1] and width(every[:keep] + groups[-1] + [i]) > out.width:
+                groups.append([])
+            groups[-1].append(i)
+    if table.title:  # on a line of its own: a table wraps its title to the table's width
+        out.print(table.title, style="table.title", highlight=False)
+    for group in groups:
+        out.print(part(every[:keep] + group, None))

@@ -13,7 +13,7 @@ from rich.table import Table
 
 from hopper.analysis.compare import compare_campaigns, interval_text
 from hopper.archive import ArchiveError, open_archive
-from hopper.cli.common import console, fail
+from hopper.cli.common import console, fail, print_table
 
 
 def compare(
@@ -48,7 +48,7 @@ def compare(
             interval_text(r.clogged_b, r.trials_b), str(r.paired), f"{r.discordant[0]} / {r.discordant[1]}",
             f"{r.p_value:.2g}", r.test,
         )  # fmt: skip
-    console.print(table)
+    print_table(table, keep=3)
     for w, g, n, seed, oa, ob in c.differing:
         console.print(f"differs: w/d={w:g} g={g:g} N={n} seed={seed}: {oa} in A, {ob} in B", highlight=False)
 

@@ -18,7 +18,7 @@ from rich.table import Table
 from hopper.analysis.softness import simulation_delta_over_d, wall_delta_over_d
 from hopper.analysis.tables import HAZARD_WIDTH, Analysis, AnalysisError, analyse, to_json, write_outputs
 from hopper.archive import ArchiveError, group_by_configuration, load_trials
-from hopper.cli.common import console, fail, warn_seed_holes
+from hopper.cli.common import console, fail, print_table, warn_seed_holes
 
 
 def _f(v: float, digits: int = 3) -> str:
@@ -54,13 +54,13 @@ def render(a: Analysis, show_hazard: bool, show_experiments: bool) -> None:
         t.add_row(f"{c.w_over_d:g}", f"{c.g:g}", str(c.n_particles), _f(float(simulation_delta_over_d(c.g))),
                   str(c.trials), str(c.clogged), str(c.drained), str(c.timeout), _f(c.p_clog),
                   _ci(c.p_low, c.p_high), _pm(c.arch_mean, c.arch_se), str(c.arch_n))
-    console.print(t)
+    print_table(t, keep=3)
 
     t = _table("softness δ/d per g (paper's convention 2g/F0; literal wall balance g/(2F0))",
                ["g/F0", "δ/d = 2g/F0", "δ_wall/d"])
     for g in sorted({c.g for c in a.conditions}):
         t.add_row(f"{g:g}", _f(float(simulation_delta_over_d(g))), _f(float(wall_delta_over_d(g))))
-    console.print(t)
+    print_table(t, keep=1)
 
     if a.sigmoid_w:
         t = _table("sigmoid P = 1/(1+exp((w/d - a)/s)) at fixed g (binomial MLE, ± standard error)",
@@ -70,7 +70,7 @@ def render(a: Analysis, show_hazard: bool, show_experiments: bool) -> None:
             t.add_row(f"{r.fixed:g}", str(r.n_particles), _f(float(simulation_delta_over_d(r.fixed))),
                       str(r.n_conditions), _pm(f.a, f.a_se) if f else "-", _pm(f.s, f.s_se) if f else "-",
                       _f(f.deviance) if f else "-", r.reason)
-        console.print(t)
+        print_table(t, keep=2)
     if a.sigmoid_g:
         t = _table("sigmoid P = 1/(1+exp((ln g - ln g_c)/s)) at fixed w/d (binomial MLE, ± standard error)",
                    ["w/d", "N0", "conditions", "centre g_c", "δ/d at g_c", "width s (ln g)", "deviance", "note"])
@@ -79,7 +79,7 @@ def render(a: Analysis, show_hazard: bool, show_experiments: bool) -> None:
             t.add_row(f"{r.fixed:g}", str(r.n_particles), str(r.n_conditions), _pm(r.centre, r.centre_se),
                       _f(float(simulation_delta_over_d(r.centre))), _pm(f.s, f.s_se) if f else "-",
                       _f(f.deviance) if f else "-", r.reason)
-        console.print(t)
+        print_table(t, keep=2)
 
     fits = [r.fit for r in a.gompertz if r.fit is not None]
     level = f"{round(100 * fits[0].level)}%" if fits else ""
@@ -96,7 +96,7 @@ def render(a: Analysis, show_hazard: bool, show_experiments: bool) -> None:
         t.add_row(f"{r.w_over_d:g}", f"{r.g:g}", str(r.n_particles), str(clogs), _f(f.b), _ci(*f.b_ci), _f(f.h0),
                   _ci(*f.h0_ci), _f(f.eta), _ci(*f.eta_ci), _f(f.p_clog), _f(f.ks_d), _f(f.ks_p, 2),
                   "b at search bound" if f.b_at_bound else "")
-    console.print(t)
+    print_table(t, keep=3)
 
     if show_hazard:
         for key, bins in a.hazard.items():
@@ -107,14 +107,14 @@ def render(a: Analysis, show_hazard: bool, show_experiments: bool) -> None:
                 pred = float(fit.clog_probability_next(b.n_left_start, HAZARD_WIDTH)) if fit else math.nan
                 t.add_row(str(b.n_left_start), _f(b.at_risk), str(b.clogs), _f(b.probability), _ci(b.low, b.high),
                           _f(pred))
-            console.print(t)
+            print_table(t, keep=1)
     if show_experiments:
         t = _table("experimental softness: Hertz δ/d under the weight m g sin θ (Table I; densities assumed)",
                    ["particle", "θ (°)", "d (mm)", "E* (kPa)", "ρ (kg/m³)", "δ/d"])
         for e in a.experiments:
             t.add_row(e.particle, f"{e.theta_deg:g}", f"{e.d_mm:g}", f"{e.E_star_kPa:g}", f"{e.density_kg_m3:g}",
                       _f(e.delta_over_d))
-        console.print(t)
+        print_table(t, keep=1)
     for note in a.notes:
         console.print(f"[yellow]note:[/] {note}", highlight=False)
 

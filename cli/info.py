@@ -9,7 +9,7 @@ import typer
 from rich.table import Table
 
 from hopper.archive import ArchiveError, Campaign, open_archive
-from hopper.cli.common import console, fail
+from hopper.cli.common import console, fail, print_table
 
 
 def info(file: Path = typer.Argument(..., help="Campaign archive (.h5).")) -> None:
@@ -75,7 +75,7 @@ def render(campaign: Campaign) -> None:
             "-" if math.isnan(mean) else f"{mean:.1f}",
             *seeds,
         )
-    console.print(conditions)
+    print_table(conditions, keep=2)
 
 
 def register(app: typer.Typer) -> None:

@@ -11,7 +11,7 @@ import numpy as np
 import typer
 from rich.table import Table
 
-from hopper.cli.common import TrialBar, command_line, console, err_console, fail, trial_progress, user_errors
+from hopper.cli.common import TrialBar, command_line, console, err_console, fail, print_table, trial_progress, user_errors
 
 
 def build_config(
@@ -144,7 +144,7 @@ def sim(
 
         summary = run_campaign(cfg, specs, device, n_workers, batch, out, prov, on_done, save_every=save_every,
                                on_progress=bar.in_trial)
-    console.print(summary_table(summary.results, f"{out.name}: this run"))
+    print_table(summary_table(summary.results, f"{out.name}: this run"), keep=2)
     console.print(f"{len(summary.results)} trials appended to {out}")
     rate = summary.particle_steps / max(summary.wall_time, 1e-9)
     console.print(f"{summary.particle_steps:.3g} particle-steps in {summary.wall_time:.1f} s: {rate:.3g} particle-steps/s on {prov['device_name']}")

@@ -10,7 +10,7 @@ from typing import List, Optional
 import typer
 from rich.table import Table
 
-from hopper.cli.common import TrialBar, command_line, console, err_console, fail, trial_progress, user_errors
+from hopper.cli.common import TrialBar, command_line, console, err_console, fail, print_table, trial_progress, user_errors
 
 LIST_HELP = "'a,b,c', a range 'start:stop:num' or 'start:stop:num:log'"
 
@@ -162,7 +162,7 @@ def sweep(
     for o in summary.campaigns:
         rows = _archive_rows(o, spec)
         if rows:
-            console.print(summary_table(rows, f"{o.plan.path.name}: this sweep's trials"))
+            print_table(summary_table(rows, f"{o.plan.path.name}: this sweep's trials"), keep=2)
         note = f"; {o.extra} other trials in the file" if o.extra else ""
         console.print(f"{o.plan.path}: {o.present_after} of {o.planned} planned trials ({o.ran} run now{note})", highlight=False)
         for bad in o.bad_shards:
