@@ -10,7 +10,8 @@ from rich.table import Table
 from hopper.cli.common import console, fail, user_errors
 
 bench_app = typer.Typer(
-    help="Benchmarks: particle-steps per second, speed against accuracy.", no_args_is_help=True, rich_markup_mode=None
+    help="Benchmarks: particle-steps per second, speed against accuracy, movie rendering.", no_args_is_help=True,
+    rich_markup_mode=None,
 )
 
 
@@ -264,6 +265,39 @@ def stability(
     out.mkdir(parents=True, exist_ok=True)
     (out / "bench_stability.json").write_text(json.dumps(_json_safe(doc), indent=2))
     console.print(f"wrote {out / 'bench_stability.json'}")
+
+
+@bench_app.command("movie")
+@user_errors
+def movie(
+    frames: int = typer.Option(1000, "--frames", help="Frames to render."),
+    particles: int = typer.Option(800, "--particles", "-n", help="Particles of the synthetic trial."),
+    dpi: int = typer.Option(80, "--dpi", help="Resolution (hopper show --movie's default: 80)."),
+    movie_format: str = typer.Option("gif", "--format", help="gif or mp4 (needs ffmpeg)."),
+    out: Path = typer.Option(Path("bench"), "--out", "-o", help="Folder for bench_movie.json and the movie."),
+) -> None:
+    """Seconds to render a movie of FRAMES frames of a synthetic trial (the paper's
+    scene draining, then clogged), as `hopper show --movie` does."""
+    import json
+
+    from hopper.campaign import git_commit
+    from hopper.render import bench_movie
+
+    if frames < 1 or particles < 1 or not 10 <= dpi <= 600:
+        raise fail(f"--frames and --particles must be positive and --dpi in 10..600, got {frames}, {particles}, {dpi}")
+    if movie_format not in ("gif", "mp4"):
+        raise fail(f"unknown movie format {movie_format!r}; choose gif or mp4")
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        row = bench_movie(out, particles, frames, dpi, "." + movie_format)
+    except (ValueError, RuntimeError, OSError) as exc:
+        raise fail(f"cannot write the movie: {' '.join(str(exc).split())}") from None
+    row["commit"] = git_commit()
+    (out / "bench_movie.json").write_text(json.dumps(row, indent=2))
+    console.print(f"{row['n_frames']} frames of {row['n_particles']} particles at {row['dpi']} dpi ({row['format']}): "
+                  f"{row['wall_s']:.2f} s, {row['frames_per_s']:.1f} frames/s, {row['bytes'] / 1e6:.2f} MB",
+                  highlight=False)  # fmt: skip
+    console.print(f"wrote {out / 'bench_movie.json'} and {row['path']}", highlight=False)
 
 
 def register(app: typer.Typer) -> None:

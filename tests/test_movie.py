@@ -126,3 +126,85 @@ def test_worker_processes_pass_save_every_through(tmp_path):
         assert c.trials["n_frames"][k] == c.trials["steps"][k] // 500 > 0
         positions, steps = c.frames(k)
         assert positions.shape == (len(steps), 30, 2)
+
+
+# -- a clogged trial with frames, made without simulating: --fps, --stride, the arch --------
+
+N_CLOG = 10
+CLOG_CONFIG_W = 1.5
+
+
+def clogged_result_with_frames() -> "TrialResult":
+    """Trial seed 0 of N_CLOG particles: particles 0-3 leave at t = 5, 10, 20 and 40
+    after opening (t_settle = 30, dt = 0.1, a frame every 100 steps: t = -20 ... 90),
+    6 stay, ids 4-6 the stored arch."""
+    from hopper.config import Scene, SimConfig
+    from hopper.outcomes import CLOGGED, TrialResult
+
+    cfg = SimConfig(scene=Scene(n_particles=N_CLOG, w_over_d=CLOG_CONFIG_W))
+    _, radii = initial_state(cfg.scene, cfg.protocol.floor_y, 0)
+    steps = 100 * np.arange(1, 13)
+    after_opening = steps * cfg.numerics.dt - 30.0
+    exits = np.full(N_CLOG, np.nan)
+    exits[:4] = [5.0, 10.0, 20.0, 40.0]
+    rest = np.array([[-1.2, 1.0], [0.0, 1.6], [1.2, 1.0], [0.0, 3.6], [-2.0, 3.8], [2.0, 3.8]])
+    frames = np.empty((len(steps), N_CLOG, 2), dtype=np.float32)
+    for k, t in enumerate(after_opening):
+        drop = max(0.0, 40.0 - t) * 0.2
+        frames[k, 4:] = rest + [0.0, drop]
+        frames[k, :4] = [[0.0, 8.0 + drop - 1.5 * j] for j in range(4)]
+        frames[k, :4][exits[:4] <= t] = np.nan
+    return cfg, TrialResult(
+        seed=0, w_over_d=CLOG_CONFIG_W, g=1e-2, n_particles=N_CLOG, outcome=CLOGGED, n_remaining=6, n_exited=4,
+        t_end=90.0, t_settle=30.0, steps=int(steps[-1]), force_evals=4, cg_iters=0, wall_time=1.0, exit_times=exits,
+        final_ids=np.arange(4, N_CLOG, dtype=np.int32), final_positions=rest, final_radii=radii[4:],
+        arch_ids=np.array([4, 5, 6], dtype=np.int32), frames=frames, frame_steps=steps,
+    )  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def clogged_with_frames(tmp_path_factory):
+    from hopper.archive import append_trials
+
+    cfg, result = clogged_result_with_frames()
+    path = tmp_path_factory.mktemp("clog") / "C.h5"
+    append_trials(path, cfg, [result], {"command_line": "test"})
+    return path
+
+
+def arch_pixel_counts(path) -> list[int]:
+    from matplotlib.colors import to_rgb
+
+    from hopper.render import ARCH_FACE
+
+    with Image.open(path) as gif:
+        frames = [np.asarray(f.convert("RGB"), dtype=float) / 255.0 for f in ImageSequence.Iterator(gif)]
+    return [int((np.abs(f - np.array(to_rgb(ARCH_FACE))).max(axis=2) < 0.06).sum()) for f in frames]
+
+
+def test_show_movie_fps_stride_and_the_arch_from_the_last_exit(clogged_with_frames, tmp_path):
+    out = tmp_path / "clog.gif"
+    r = runner.invoke(app, ["show", str(clogged_with_frames), "-k", "0", "--movie", "--stride", "5", "--fps", "4",
+                            "--out", str(out)])  # fmt: skip
+    assert r.exit_code == 0, r.output
+    with Image.open(out) as gif:
+        assert gif.info["duration"] == 250
+    # stored frames 0, 5, 10 and the last (11): t = -20, 30, 80, 90 after opening; the last
+    # particle left at t = 40, so the arch shows from the third movie frame on
+    counts = arch_pixel_counts(out)
+    assert len(counts) == 4
+    assert counts[:2] == [0, 0] and min(counts[2:]) > 30, counts
+    r = runner.invoke(app, ["show", str(clogged_with_frames), "-k", "0", "--movie", "--out", str(tmp_path / "all.gif")])
+    assert r.exit_code == 0, r.output
+    counts = arch_pixel_counts(tmp_path / "all.gif")
+    assert len(counts) == 12 and [c > 30 for c in counts] == [False] * 6 + [True] * 6, counts
+
+
+@pytest.mark.parametrize("args, message", [(["--fps", "0"], "--fps must be a positive number"),
+                                           (["--stride", "0"], "--stride must be a positive integer")])
+def test_show_movie_bad_fps_or_stride_is_one_line(clogged_with_frames, tmp_path, args, message):
+    r = runner.invoke(app, ["show", str(clogged_with_frames), "-k", "0", "--movie", *args, "--out", str(tmp_path / "m.gif")])
+    assert r.exit_code == 2
+    lines = error_lines(r)
+    assert len(lines) == 1 and message in lines[0], r.output
+    assert not (tmp_path / "m.gif").exists()

@@ -189,3 +189,112 @@ def test_show_uses_the_stored_arch_and_finds_a_missing_one(campaign_file, tmp_pa
     stored, found = drawn
     assert stored[4].tolist() == [0, 1, 2] and found[4].tolist() == [0, 1, 2]
     assert "arch found now" not in stored[5] and "arch found now" in found[5]
+
+
+# -- movies: the fast renderer -------------------------------------------------------------
+
+
+def test_movie_discs_cover_their_area():
+    """A painted disc darkens as many pixels as its area: the sum over pixels of
+    the blended coverage is pi (R px)^2 (the analytic area) to within one pixel
+    (antialiasing by the distance of pixel centres), for radii from 2 to 12 pixels
+    and an off-grid centre."""
+    from hopper.render import _DiscPainter, _MovieScene
+
+    frames, r = falling_frames(1)
+    scene = _MovieScene(GEOMETRY, frames[0], "", 80)
+    black = _DiscPainter(scene, "black", "black", edge_px=1.0)
+    top, bottom, left, right = scene.clip
+    centre = np.array([[0.31, 5.17]])
+    for radius_px in (2.0, 5.5, 12.0):
+        image = np.full_like(scene.background, 255)
+        black.paint(image, centre, np.array([radius_px / scene.px_per_unit]))
+        coverage = 1.0 - image[top:bottom, left:right, 0].astype(float) / 255.0
+        assert coverage.sum() == pytest.approx(math.pi * radius_px**2, abs=1.0)
+        # centred where the data-to-pixel map puts it
+        rows, cols = np.nonzero(coverage > 0.5)
+        assert cols.mean() + left + 0.5 == pytest.approx(scene.col_of(0.31), abs=0.2)
+        assert rows.mean() + top + 0.5 == pytest.approx(scene.row_of(5.17), abs=0.2)
+
+
+def test_movie_discs_are_clipped_to_the_axes():
+    from hopper.render import _DiscPainter, _MovieScene
+
+    frames, r = falling_frames(1)
+    scene = _MovieScene(GEOMETRY, frames[0], "", 80)
+    image = scene.background.copy()
+    far = np.array([[500.0, 500.0], [-500.0, -3.0]])  # outside the axes
+    _DiscPainter(scene, "black", "black", 1.0).paint(image, far, np.array([3.0, 3.0]))
+    assert np.array_equal(image, scene.background)
+
+
+def arch_frames(n_frames: int = 8):
+    """Frames of the six-disk clog falling into place; rows 0-2 are the arch."""
+    x, r = clogged_state()
+    frames = np.stack([x + [0.0, 3.0 * max(0, 4 - k)] for k in range(n_frames)])
+    return frames, r, arch_indices(x, r, GEOMETRY)
+
+
+def gif_frames(path) -> list[np.ndarray]:
+    with Image.open(path) as gif:
+        return [np.asarray(f.convert("RGB"), dtype=float) / 255.0 for f in ImageSequence.Iterator(gif)]
+
+
+def arch_pixels(rgb: np.ndarray) -> int:
+    return int((np.abs(rgb - np.array(to_rgb(ARCH_FACE))).max(axis=2) < 0.06).sum())
+
+
+def test_movie_highlights_the_arch_from_arch_from_on(tmp_path):
+    frames, r, arch = arch_frames()
+    done = []
+    path = render_movie(frames, r, GEOMETRY, tmp_path / "clog.gif", fps=10, arch_idx=arch, arch_from=5,
+                        progress=lambda k, n: done.append((k, n)))
+    assert done == [(k, len(frames)) for k in range(1, len(frames) + 1)]
+    shown = gif_frames(path)
+    assert len(shown) == len(frames)
+    counts = [arch_pixels(f) for f in shown]
+    assert all(c == 0 for c in counts[:5]) and all(c > 50 for c in counts[5:]), counts
+    with Image.open(path) as gif:
+        assert gif.info["duration"] == 100  # ms at 10 fps
+    # the arch's default: the last frame only
+    counts = [arch_pixels(f) for f in gif_frames(render_movie(frames, r, GEOMETRY, tmp_path / "d.gif", arch_idx=arch))]
+    assert counts[-1] > 50 and max(counts[:-1]) == 0
+
+
+def test_movie_without_arch_has_no_arch_colour(tmp_path):
+    frames, r, _ = arch_frames(4)
+    assert max(arch_pixels(f) for f in gif_frames(render_movie(frames, r, GEOMETRY, tmp_path / "m.gif"))) == 0
+
+
+def test_movie_is_written_whole_or_not_at_all(tmp_path):
+    frames, r, _ = arch_frames(4)
+
+    def interrupted(k, n):
+        if k == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        render_movie(frames, r, GEOMETRY, tmp_path / "m.gif", progress=interrupted)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_movie_refuses_bad_arch_and_fps(tmp_path):
+    frames, r, arch = arch_frames(4)
+    with pytest.raises(ValueError, match="fps must be positive"):
+        render_movie(frames, r, GEOMETRY, tmp_path / "m.gif", fps=0)
+    with pytest.raises(ValueError, match="arch rows"):
+        render_movie(frames, r, GEOMETRY, tmp_path / "m.gif", arch_idx=[len(r)])
+    with pytest.raises(ValueError, match="arch_from"):
+        render_movie(frames, r, GEOMETRY, tmp_path / "m.gif", arch_idx=arch, arch_from=4)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_bench_movie_times_the_renderer(tmp_path):
+    from hopper.render import bench_movie, synthetic_movie_frames
+
+    frames, r, geometry, arch, arch_from = synthetic_movie_frames(60, 10)
+    assert frames.shape == (10, 60, 2) and np.isnan(frames[arch_from - 1]).any(axis=1).sum() == 15
+    assert np.isfinite(frames[:, arch]).all()
+    row = bench_movie(tmp_path, n_particles=60, n_frames=10)
+    assert row["n_frames"] == 10 and row["wall_s"] > 0 and row["bytes"] == (tmp_path / "bench_movie.gif").stat().st_size
+    assert len(gif_frames(tmp_path / "bench_movie.gif")) == 10
