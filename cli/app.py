@@ -19,8 +19,30 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
     rich_markup_mode=None,  # help texts write defaults as [default]; not markup
+    context_settings={"help_option_names": ["-h", "--help"]},  # subcommands inherit it
 )
 
+
+def _print_version(value: bool) -> None:
+    if value:
+        from hopper import __version__
+
+        typer.echo(f"hopper {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _options(
+    version: bool = typer.Option(
+        False, "--version", callback=_print_version, is_eager=True, help="Print hopper's version and exit."
+    ),
+) -> None:
+    pass
+
+
+# The command modules import only typer and rich at the top (NumPy, h5py,
+# matplotlib, SciPy and Warp inside the commands), so that `hopper --help` and a
+# command's --help start quickly.
 COMMAND_MODULES = ("sim", "sweep", "verify", "info", "fit", "compare", "figures", "show", "bench")
 
 for _name in COMMAND_MODULES:

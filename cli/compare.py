@@ -9,10 +9,7 @@ import json
 from pathlib import Path
 
 import typer
-from rich.table import Table
 
-from hopper.analysis.compare import compare_campaigns, interval_text
-from hopper.archive import ArchiveError, open_archive
 from hopper.cli.common import console, fail, print_table
 
 
@@ -24,6 +21,11 @@ def compare(
     """Compare two campaigns (CPU against CUDA, one solver against another): the
     trials of the same (w/d, g, N, seed), and P_clog per condition with an exact
     test for a difference (McNemar on paired seeds, else Fisher)."""
+    from rich.table import Table
+
+    from hopper.analysis.compare import compare_campaigns, interval_text
+    from hopper.archive import ArchiveError, open_archive
+
     try:
         a, b = open_archive(first), open_archive(second)
     except ArchiveError as exc:

@@ -10,9 +10,6 @@ from typing import Optional
 
 import typer
 
-from hopper.analysis.figures import configurations_figure, make_figures
-from hopper.analysis.tables import AnalysisError, analyse
-from hopper.archive import ArchiveError, group_by_configuration, load_trials
 from hopper.cli.common import console, err_console, fail, warn_seed_holes
 
 FORMATS = ("png", "pdf", "svg")
@@ -31,6 +28,10 @@ def figures(
     across_numerics: bool = typer.Option(False, "--across-numerics", help="Analyse archives that differ only in their numerics (integrator, dt, solver) as one campaign, e.g. a g-sweep run with RK4 at large g and the implicit method at small g; each (w/d, g) must come from one method."),
 ) -> None:
     """Draw the paper's simulation figures 3a-b, 4a-b, 5a-b (per g), 6a-b, 7a-b and 9a of Tao, Wilson & Weeks (2021)."""
+    from hopper.analysis.figures import configurations_figure, make_figures
+    from hopper.analysis.tables import AnalysisError, analyse
+    from hopper.archive import ArchiveError, group_by_configuration, load_trials
+
     chosen = tuple(f.strip().lower() for f in formats.split(",") if f.strip())
     bad = [f for f in chosen if f not in FORMATS]
     if bad or not chosen:

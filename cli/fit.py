@@ -12,13 +12,16 @@ import math
 from pathlib import Path
 from typing import Optional
 
-import typer
-from rich.table import Table
+from typing import TYPE_CHECKING
 
-from hopper.analysis.softness import simulation_delta_over_d, wall_delta_over_d
-from hopper.analysis.tables import HAZARD_WIDTH, Analysis, AnalysisError, analyse, to_json, write_outputs
-from hopper.archive import ArchiveError, group_by_configuration, load_trials
+import typer
+
 from hopper.cli.common import console, fail, print_table, warn_seed_holes
+
+if TYPE_CHECKING:
+    from rich.table import Table
+
+    from hopper.analysis.tables import Analysis
 
 
 def _f(v: float, digits: int = 3) -> str:
@@ -39,6 +42,8 @@ def _ci(lo: float, hi: float) -> str:
 
 
 def _table(title: str, headers: list[str]) -> Table:
+    from rich.table import Table
+
     t = Table(title=title, title_justify="left")
     for h in headers:
         t.add_column(h, justify="right")
@@ -47,6 +52,9 @@ def _table(title: str, headers: list[str]) -> Table:
 
 def render(a: Analysis, show_hazard: bool, show_experiments: bool) -> None:
     """Print the analysis as rich tables."""
+    from hopper.analysis.softness import simulation_delta_over_d, wall_delta_over_d
+    from hopper.analysis.tables import HAZARD_WIDTH
+
     t = _table("conditions (P_clog: Wilson 95% interval; timeouts are not decided)",
                ["w/d", "g/F0", "N0", "δ/d", "trials", "clogged", "drained", "timeout", "P_clog", "95% CI",
                 "arch size", "arches"])
@@ -136,6 +144,9 @@ def fit(
 
     Archives of different base configurations are analysed apart: one set of
     tables per configuration (files in OUT/<label>/; --json: an object keyed by label)."""
+    from hopper.analysis.tables import AnalysisError, analyse, to_json, write_outputs
+    from hopper.archive import ArchiveError, group_by_configuration, load_trials
+
     try:
         groups = group_by_configuration(files, across_numerics)
         warn_seed_holes(files, leading_seeds)

@@ -5,15 +5,20 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-import typer
-from rich.table import Table
+from typing import TYPE_CHECKING
 
-from hopper.archive import ArchiveError, Campaign, open_archive
+import typer
+
 from hopper.cli.common import console, fail, print_table
+
+if TYPE_CHECKING:
+    from hopper.archive import Campaign
 
 
 def info(file: Path = typer.Argument(..., help="Campaign archive (.h5).")) -> None:
     """Summarise a campaign archive: schema, provenance, configuration, outcomes per condition."""
+    from hopper.archive import ArchiveError, open_archive
+
     try:
         campaign = open_archive(file)
     except ArchiveError as exc:
@@ -23,6 +28,8 @@ def info(file: Path = typer.Argument(..., help="Campaign archive (.h5).")) -> No
 
 def render(campaign: Campaign) -> None:
     """Print the summary of a loaded campaign on the console."""
+    from rich.table import Table
+
     major, minor = campaign.schema_version
     console.print(f"[bold]{campaign.path}[/]", highlight=False)
     console.print(

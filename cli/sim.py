@@ -7,9 +7,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Optional
 
-import numpy as np
 import typer
-from rich.table import Table
 
 from hopper.cli.common import TrialBar, command_line, console, err_console, fail, print_table, trial_progress, user_errors
 
@@ -47,7 +45,12 @@ def build_config(
     return validate(replace(cfg, scene=scene, physics=replace(cfg.physics, g=g), numerics=numerics, protocol=protocol))
 
 
-def summary_table(results, title: str) -> Table:
+def summary_table(results, title: str):
+    """A rich Table of outcomes per condition of `results` (TrialResults or rows
+    with w_over_d, g, outcome, n_out, wall_time)."""
+    import numpy as np
+    from rich.table import Table
+
     from hopper.analysis.stats import wilson_interval
 
     table = Table(title=title)

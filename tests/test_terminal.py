@@ -1,4 +1,5 @@
-"""The terminal: tables at 80 columns."""
+"""The terminal: tables at 80 columns, `-h`/`--version`, and a `--help` that does
+not import the heavy modules."""
 
 from __future__ import annotations
 
@@ -8,11 +9,16 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from rich.console import Console
 from rich.table import Table
+from typer.testing import CliRunner
+
+from hopper.cli.app import app
 
 ROOT = Path(__file__).resolve().parents[1]
 FIG5 = ROOT / "archive" / "cpu_N800_g1e-2_fig5.h5"
+runner = CliRunner()
 
 
 def hopper(*args: str, columns: int = 80) -> subprocess.CompletedProcess:
@@ -73,3 +79,32 @@ def test_print_table_splits_a_wide_table_repeating_its_key():
     out = io.StringIO()
     print_table(wide_table(), keep=2, out=Console(file=out, width=400))
     assert sum("w/d" in line for line in out.getvalue().splitlines()) == 1
+
+
+# -- the app: -h, --version, a light --help ------------------------------------------------
+
+
+def test_h_is_help_and_version_prints_the_version():
+    from hopper import __version__
+
+    assert runner.invoke(app, ["-h"]).output == runner.invoke(app, ["--help"]).output
+    assert "Commands" in runner.invoke(app, ["-h"]).output
+    r = runner.invoke(app, ["sim", "-h"])
+    assert r.exit_code == 0 and "--particles" in r.output
+    r = runner.invoke(app, ["--version"])
+    assert r.exit_code == 0 and r.output.strip() == f"hopper {__version__}"
+
+
+@pytest.mark.parametrize("args", [["--help"], ["sim", "--help"], ["fit", "--help"], ["show", "--help"],
+                                  ["bench", "movie", "--help"]])
+def test_help_imports_no_heavy_module(args):
+    """What makes `hopper --help` slow is importing Warp, SciPy, matplotlib,
+    h5py and NumPy; help needs none of them."""
+    code = (
+        "import sys\nfrom typer.testing import CliRunner\nfrom hopper.cli.app import app\n"
+        f"r = CliRunner().invoke(app, {args!r})\nassert r.exit_code == 0, r.output\n"
+        "print(' '.join(m for m in ('warp', 'scipy', 'matplotlib', 'h5py', 'numpy') if m in sys.modules))\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == ""
