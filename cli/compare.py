@@ -9,11 +9,8 @@ import json
 from pathlib import Path
 
 import typer
-from rich.table import Table
 
-from hopper.analysis.compare import compare_campaigns, interval_text
-from hopper.archive import ArchiveError, open_archive
-from hopper.cli.common import console, fail
+from hopper.cli.common import console, fail, print_table
 
 
 def compare(
@@ -24,6 +21,11 @@ def compare(
     """Compare two campaigns (CPU against CUDA, one solver against another): the
     trials of the same (w/d, g, N, seed), and P_clog per condition with an exact
     test for a difference (McNemar on paired seeds, else Fisher)."""
+    from rich.table import Table
+
+    from hopper.analysis.compare import compare_campaigns, interval_text
+    from hopper.archive import ArchiveError, open_archive
+
     try:
         a, b = open_archive(first), open_archive(second)
     except ArchiveError as exc:
@@ -56,7 +58,7 @@ def compare(
             interval_text(r.clogged_b, r.trials_b), str(r.paired), f"{r.discordant[0]} / {r.discordant[1]}",
             f"{r.p_value:.2g}", r.test,
         )  # fmt: skip
-    console.print(table)
+    print_table(table, keep=3)
     for w, g, n, seed, oa, ob in c.differing:
         console.print(f"differs: w/d={w:g} g={g:g} N={n} seed={seed}: {oa} in A, {ob} in B", highlight=False)
 

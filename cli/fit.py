@@ -13,14 +13,16 @@ import math
 from pathlib import Path
 from typing import Optional
 
-import typer
-from rich.table import Table
+from typing import TYPE_CHECKING
 
-from hopper.analysis.softness import simulation_delta_over_d, wall_delta_over_d
-from hopper.analysis.tables import HAZARD_WIDTH, Analysis, AnalysisError, to_json, write_outputs
-from hopper.api import fit as fit_campaign
-from hopper.archive import ArchiveError, group_by_configuration
-from hopper.cli.common import console, fail, warn_seed_holes
+import typer
+
+from hopper.cli.common import console, fail, print_table, warn_seed_holes
+
+if TYPE_CHECKING:
+    from rich.table import Table
+
+    from hopper.analysis.tables import Analysis
 
 
 def _f(v: float, digits: int = 3) -> str:
@@ -40,7 +42,21 @@ def _ci(lo: float, hi: float) -> str:
     return "-" if math.isnan(lo) else f"[{_f(lo)}, {_f(hi)}]"
 
 
+def _deviance(f) -> str:
+    return f"{_f(f.deviance)}/{f.dof}" if f else "-"
+
+
+def _fit_note(r) -> str:
+    """Why there is no fit, or that the sigmoid misfits its points (overdispersed)."""
+    f = r.fit
+    if f is not None and f.poor:
+        return f"poor fit: dispersion {f.dispersion:.2g}, centre error ×{math.sqrt(max(f.dispersion, 1.0)):.2g}"
+    return r.reason
+
+
 def _table(title: str, headers: list[str]) -> Table:
+    from rich.table import Table
+
     t = Table(title=title, title_justify="left")
     for h in headers:
         t.add_column(h, justify="right")
@@ -49,6 +65,9 @@ def _table(title: str, headers: list[str]) -> Table:
 
 def render(a: Analysis, show_hazard: bool, show_experiments: bool) -> None:
     """Print the analysis as rich tables."""
+    from hopper.analysis.softness import simulation_delta_over_d, wall_delta_over_d
+    from hopper.analysis.tables import HAZARD_WIDTH
+
     t = _table("conditions (P_clog: Wilson 95% interval; timeouts are not decided)",
                ["w/d", "g/F0", "N0", "δ/d", "trials", "clogged", "drained", "timeout", "P_clog", "95% CI",
                 "arch size", "arches"])
@@ -56,32 +75,36 @@ def render(a: Analysis, show_hazard: bool, show_experiments: bool) -> None:
         t.add_row(f"{c.w_over_d:g}", f"{c.g:g}", str(c.n_particles), _f(float(simulation_delta_over_d(c.g))),
                   str(c.trials), str(c.clogged), str(c.drained), str(c.timeout), _f(c.p_clog),
                   _ci(c.p_low, c.p_high), _pm(c.arch_mean, c.arch_se), str(c.arch_n))
-    console.print(t)
+    print_table(t, keep=3)
 
     t = _table("softness δ/d per g (paper's convention 2g/F0; literal wall balance g/(2F0))",
                ["g/F0", "δ/d = 2g/F0", "δ_wall/d"])
     for g in sorted({c.g for c in a.conditions}):
         t.add_row(f"{g:g}", _f(float(simulation_delta_over_d(g))), _f(float(wall_delta_over_d(g))))
-    console.print(t)
+    print_table(t, keep=1)
 
     if a.sigmoid_w:
-        t = _table("sigmoid P = 1/(1+exp((w/d - a)/s)) at fixed g (binomial MLE, ± standard error)",
-                   ["g/F0", "N0", "δ/d", "conditions", "centre a (w/d)", "width s (w/d)", "deviance", "note"])
+        t = _table("sigmoid P = 1/(1+exp((w/d - a)/s)) at fixed g (binomial MLE, ± standard error; "
+                   "deviance on dof, its χ² p; a poor fit's centre error scaled by √(X²/dof))",
+                   ["g/F0", "N0", "δ/d", "conditions", "centre a (w/d)", "width s (w/d)", "deviance/dof", "p",
+                    "note"])  # fmt: skip
         for r in a.sigmoid_w:
             f = r.fit
             t.add_row(f"{r.fixed:g}", str(r.n_particles), _f(float(simulation_delta_over_d(r.fixed))),
-                      str(r.n_conditions), _pm(f.a, f.a_se) if f else "-", _pm(f.s, f.s_se) if f else "-",
-                      _f(f.deviance) if f else "-", r.reason)
-        console.print(t)
+                      str(r.n_conditions), _pm(f.a, f.a_se_quasi) if f else "-", _pm(f.s, f.s_se) if f else "-",
+                      _deviance(f), _f(f.deviance_p) if f else "-", _fit_note(r))  # fmt: skip
+        print_table(t, keep=2)
     if a.sigmoid_g:
-        t = _table("sigmoid P = 1/(1+exp((ln g - ln g_c)/s)) at fixed w/d (binomial MLE, ± standard error)",
-                   ["w/d", "N0", "conditions", "centre g_c", "δ/d at g_c", "width s (ln g)", "deviance", "note"])
+        t = _table("sigmoid P = 1/(1+exp((ln g - ln g_c)/s)) at fixed w/d (binomial MLE, ± standard error; "
+                   "deviance on dof, its χ² p; a poor fit's centre error scaled by √(X²/dof))",
+                   ["w/d", "N0", "conditions", "centre g_c", "δ/d at g_c", "width s (ln g)", "deviance/dof", "p",
+                    "note"])  # fmt: skip
         for r in a.sigmoid_g:
             f = r.fit
-            t.add_row(f"{r.fixed:g}", str(r.n_particles), str(r.n_conditions), _pm(r.centre, r.centre_se),
+            t.add_row(f"{r.fixed:g}", str(r.n_particles), str(r.n_conditions), _pm(r.centre, r.centre_se_quasi),
                       _f(float(simulation_delta_over_d(r.centre))), _pm(f.s, f.s_se) if f else "-",
-                      _f(f.deviance) if f else "-", r.reason)
-        console.print(t)
+                      _deviance(f), _f(f.deviance_p) if f else "-", _fit_note(r))  # fmt: skip
+        print_table(t, keep=2)
 
     fits = [r.fit for r in a.gompertz if r.fit is not None]
     level = f"{round(100 * fits[0].level)}%" if fits else ""
@@ -98,7 +121,7 @@ def render(a: Analysis, show_hazard: bool, show_experiments: bool) -> None:
         t.add_row(f"{r.w_over_d:g}", f"{r.g:g}", str(r.n_particles), str(clogs), _f(f.b), _ci(*f.b_ci), _f(f.h0),
                   _ci(*f.h0_ci), _f(f.eta), _ci(*f.eta_ci), _f(f.p_clog), _f(f.ks_d), _f(f.ks_p, 2),
                   "b at search bound" if f.b_at_bound else "")
-    console.print(t)
+    print_table(t, keep=3)
 
     if show_hazard:
         for key, bins in a.hazard.items():
@@ -109,14 +132,14 @@ def render(a: Analysis, show_hazard: bool, show_experiments: bool) -> None:
                 pred = float(fit.clog_probability_next(b.n_left_start, HAZARD_WIDTH)) if fit else math.nan
                 t.add_row(str(b.n_left_start), _f(b.at_risk), str(b.clogs), _f(b.probability), _ci(b.low, b.high),
                           _f(pred))
-            console.print(t)
+            print_table(t, keep=1)
     if show_experiments:
         t = _table("experimental softness: Hertz δ/d under the weight m g sin θ (Table I; densities assumed)",
                    ["particle", "θ (°)", "d (mm)", "E* (kPa)", "ρ (kg/m³)", "δ/d"])
         for e in a.experiments:
             t.add_row(e.particle, f"{e.theta_deg:g}", f"{e.d_mm:g}", f"{e.E_star_kPa:g}", f"{e.density_kg_m3:g}",
                       _f(e.delta_over_d))
-        console.print(t)
+        print_table(t, keep=1)
     for note in a.notes:
         console.print(f"[yellow]note:[/] {note}", highlight=False)
 
@@ -138,6 +161,10 @@ def fit(
 
     Archives of different base configurations are analysed apart: one set of
     tables per configuration (files in OUT/<label>/; --json: an object keyed by label)."""
+    from hopper.analysis.tables import AnalysisError, to_json, write_outputs
+    from hopper.api import fit as fit_campaign
+    from hopper.archive import ArchiveError, group_by_configuration
+
     try:
         groups = group_by_configuration(files, across_numerics)
         warn_seed_holes(files, leading_seeds)

@@ -7,12 +7,10 @@ from pathlib import Path
 from types import SimpleNamespace
 from typing import Optional
 
-import numpy as np
 import typer
 from rich.markup import escape
-from rich.table import Table
 
-from hopper.cli.common import command_line, console, err_console, fail, trial_progress, user_errors
+from hopper.cli.common import TrialBar, command_line, console, err_console, fail, print_table, trial_progress, user_errors
 
 
 def build_config(
@@ -38,7 +36,12 @@ def build_config(
                        **{name: value for name, value in given.items() if value is not None})
 
 
-def summary_table(results, title: str) -> Table:
+def summary_table(results, title: str):
+    """A rich Table of outcomes per condition of `results` (TrialResults or rows
+    with w_over_d, g, outcome, n_out, wall_time)."""
+    import numpy as np
+    from rich.table import Table
+
     from hopper.analysis.stats import wilson_interval
 
     table = Table(title=title)
@@ -135,22 +138,25 @@ def sim(
         progress = {}
 
         def on_start():  # once the archive, the output and the seed are checked
-            bar = progress["bar"] = stack.enter_context(trial_progress())
-            progress["task"] = bar.add_task(f"w/d={w_over_d:g} g={g:g} N={cfg.scene.n_particles}", total=trials)
+            bar = progress["bar"] = TrialBar(stack.enter_context(trial_progress()),
+                                             f"w/d={w_over_d:g} g={g:g} N={cfg.scene.n_particles}", trials)  # fmt: skip
 
         def on_done(results):
             rows.extend(SimpleNamespace(w_over_d=r.w_over_d, g=r.g, outcome=r.outcome, n_out=r.n_out, wall_time=r.wall_time)
                         for r in results if r.outcome != "unstable")  # fmt: skip
-            progress["bar"].advance(progress["task"], len(results))
+            progress["bar"].ended((r.w_over_d, r.g, r.seed) for r in results)
+
+        def on_progress(*args):
+            progress["bar"].in_trial(*args)
 
         def on_warning(text):
             err_console.print(f"[yellow]warning:[/] {escape(text)}", highlight=False, soft_wrap=True)
 
         run = run_trials(cfg, trials=trials, seed=seed, out=out, device=device, workers=workers, batch=batch,
                          save_every=save_every, command_line=command_line(), on_start=on_start, on_trials_done=on_done,
-                         on_warning=on_warning, keep_results=False)  # fmt: skip
+                         on_warning=on_warning, on_progress=on_progress, keep_results=False)  # fmt: skip
     summary, prov = run.summary, run.provenance
-    console.print(summary_table(rows, f"{out.name}: this run"))
+    print_table(summary_table(rows, f"{out.name}: this run"), keep=2)
     console.print(f"{len(rows)} trials appended to {out}")
     rate = summary.particle_steps / max(summary.wall_time, 1e-9)
     console.print(f"{summary.particle_steps:.3g} particle-steps in {summary.wall_time:.1f} s: {rate:.3g} particle-steps/s on {prov['device_name']}")

@@ -260,6 +260,7 @@ def run_trials(
     on_start: Callable[[], None] | None = None,
     on_trials_done: Callable[[list["TrialResult"]], None] | None = None,
     on_warning: Callable[[str], None] | None = None,
+    on_progress: Callable[..., None] | None = None,
     keep_results: bool = True,
 ) -> Results:
     """Run ``trials`` trials of ``config``'s condition, appending each finished
@@ -274,7 +275,9 @@ def run_trials(
     steps (frames).  ``on_start()`` is called once the checks have passed, before
     any trial runs; ``on_trials_done(results)`` as trials end (unstable ones
     included); ``on_warning(text)`` with each warning of hopper/limits.py (a dt
-    past the stability limit, a run of days).  ``keep_results``: False keeps the
+    past the stability limit, a run of days); ``on_progress``: a
+    :data:`hopper.progress.ProgressSink` (particles out of each running trial).
+    ``keep_results``: False keeps the
     summary's results empty (a long campaign's memory stays bounded).
 
     Raises ConfigError or ArchiveError (one line) before anything runs: a bad
@@ -332,7 +335,7 @@ def run_trials(
         if on_start is not None:
             on_start()
         summary = run_campaign(config, specs, device, n_workers, batch, out, prov, done, save_every=save_every,
-                               keep_results=keep_results)  # fmt: skip
+                               keep_results=keep_results, on_progress=on_progress)  # fmt: skip
     return Results(config=config, provenance=prov, path=out, summary=summary)
 
 

@@ -68,6 +68,10 @@ def provenance(device: str, precision: str, command_line: str | None = None) -> 
     """Where and how trials were made (docs/design.md#archive)."""
     import warp as wp
 
+    from hopper.warp_setup import init_warp
+
+    init_warp()
+
     from hopper.engine import resolve_device
 
     dev = resolve_device(device)
@@ -87,8 +91,23 @@ def provenance(device: str, precision: str, command_line: str | None = None) -> 
 
 
 def _run_batch(config_json: str, specs: Sequence[TrialSpec], device: str, save_every: int | None = None) -> list[TrialResult]:
-    """Worker entry point (a separate process on the CPU)."""
-    return Simulation(SimConfig.from_json(config_json), specs, device, save_every=save_every).run()
+    """Worker entry point (a separate process on the CPU); reports in-trial
+    progress to :func:`hopper.progress.worker_sink` when the pool set one."""
+    from hopper.progress import worker_sink
+    from hopper.warp_setup import init_warp
+
+    init_warp()
+    config = SimConfig.from_json(config_json)
+    return Simulation(config, specs, device, save_every=save_every).run(progress=_meter(config, specs, worker_sink()))
+
+
+def _meter(config: SimConfig, specs: Sequence[TrialSpec], sink):
+    """Simulation.run's `progress` for a batch: particles out per trial to `sink` (None: no callback)."""
+    if sink is None:
+        return None
+    from hopper.progress import TrialMeter
+
+    return TrialMeter([(s.w_over_d, s.g, s.seed) for s in specs], config.scene.n_particles, sink)
 
 
 FLUSH_SECONDS = 20.0
@@ -142,6 +161,7 @@ def run_campaign(
     on_trials_done: Callable[[list[TrialResult]], None] | None = None,
     save_every: int | None = None,
     keep_results: bool = True,
+    on_progress: Callable[[tuple[float, float, int], int, int, bool], None] | None = None,
 ) -> CampaignSummary:
     """Run trials in batches, archiving each finished batch at once.
 
@@ -153,6 +173,8 @@ def run_campaign(
     for `hopper show --movie`; see :class:`~hopper.engine.Simulation`).
     keep_results: keep every archived TrialResult in the summary's `results`
     (False: a long campaign's memory stays bounded; `on_trials_done` sees them).
+    on_progress: a :data:`hopper.progress.ProgressSink`, told the particles out
+    of each running trial, from worker processes too, about twice a second.
     """
     from hopper.archive import append_trials
 
@@ -177,16 +199,22 @@ def run_campaign(
     if workers <= 1 or device.startswith("cuda") or n_trials <= batch_size:
         for batch in batches:
             ended = ThrottledFlush(finish)  # archive trials as they end
-            Simulation(config, batch, device, save_every=save_every).run(on_finished=ended)
+            sim = Simulation(config, batch, device, save_every=save_every)
+            sim.run(on_finished=ended, progress=_meter(config, batch, on_progress))
             ended.close()
     else:
+        from hopper.progress import ProgressRelay
+
         ctx = multiprocessing.get_context("spawn")
-        with futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        relay = ProgressRelay(ctx, on_progress)
+        with futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=relay.initializer,
+                                         initargs=relay.initargs) as pool:  # fmt: skip
             pending: set = set()
             try:
                 for batch in itertools.chain(batches, [None]):
                     while pending and (batch is None or len(pending) >= 2 * workers):
-                        done, pending = futures.wait(pending, return_when=futures.FIRST_COMPLETED)
+                        done, pending = futures.wait(pending, timeout=0.25, return_when=futures.FIRST_COMPLETED)
+                        relay.drain()
                         for fut in done:
                             finish(fut.result())
                     if batch is not None:
