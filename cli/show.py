@@ -159,6 +159,8 @@ def show_movie(campaign: Campaign, k: int, out: Path | None, fps: float = 15.0, 
         f"seed {int(campaign.trials['seed'][k])}"
     )
     target = out if out is not None else Path(f"{Path(campaign.path).stem}_trial{k}.gif")
+    from hopper.outputs import check_output_file
+
     check_output_file(target, "--out")
     try:
         with frame_progress(f"rendering {target.name}", len(steps)) as advance:

@@ -138,8 +138,8 @@ def sim(
         progress = {}
 
         def on_start():  # once the archive, the output and the seed are checked
-            bar = progress["bar"] = TrialBar(stack.enter_context(trial_progress()),
-                                             f"w/d={w_over_d:g} g={g:g} N={cfg.scene.n_particles}", trials)  # fmt: skip
+            progress["bar"] = TrialBar(stack.enter_context(trial_progress()),
+                                       f"w/d={w_over_d:g} g={g:g} N={cfg.scene.n_particles}", trials)  # fmt: skip
 
         def on_done(results):
             rows.extend(SimpleNamespace(w_over_d=r.w_over_d, g=r.g, outcome=r.outcome, n_out=r.n_out, wall_time=r.wall_time)

@@ -13,6 +13,7 @@ from hopper.campaign import run_campaign
 from hopper.cli.app import app
 from hopper.cli.show import NO_FRAMES
 from hopper.engine import TrialSpec
+from hopper.outcomes import TrialResult
 from hopper.scene import initial_state
 
 runner = CliRunner()
