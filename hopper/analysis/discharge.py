@@ -86,3 +86,15 @@ def pooled_rate(windows: list[tuple[float, float] | None]) -> DischargeRate:
     resid = out - q * span
     se = float(np.sqrt(np.sum(resid**2) / (n * (n - 1))) / span.mean())
     return DischargeRate(q, se, n)
+
+
+def campaign_rates(campaign, upper: float = UPPER, lower: float = LOWER) -> dict[tuple[float, float], DischargeRate]:
+    """The pooled discharge rate of each condition (w/d, g) of an archive
+    (:class:`hopper.archive.Campaign`), from its trials' exit times."""
+    t = campaign.trials
+    windows: dict[tuple[float, float], list] = {}
+    for k in range(campaign.n_trials):
+        key = (float(t["w_over_d"][k]), float(t["g"][k]))
+        n0 = int(t["n_particles"][k])
+        windows.setdefault(key, []).append(window_from_exit_times(campaign.exit_times(k), n0, upper, lower))
+    return {key: pooled_rate(w) for key, w in sorted(windows.items())}

@@ -19,16 +19,8 @@ pro hopper_ref_stats, outfile, num=num, gravity=gravity, width=width, $
   extra = {gravity: double(gravity), width: double(width), $
            overflowmax: double(overflowmax), dtuser: double(dt)}
   if keyword_set(startfile) then begin
-    openr, lun, startfile, /get_lun
-    n = 0L
-    readu, lun, n
-    state = dblarr(n, 5)
-    readu, lun, state
-    free_lun, lun
-    start = dblarr(8, n)
-    for k = 0, 4 do start[k, *] = state[*, k]
-    start[5, *] = 1.0d / start[4, *]
-    start[7, *] = dindgen(n)
+    start = hopper_ref_read_state(startfile)
+    n = n_elements(start[0, *])
     extra = create_struct(extra, 'startbub', start)
     num = n
   endif

@@ -31,22 +31,9 @@ pro hopper_ref_traj, infile, outfile, gravity=gravity, dt=dt, width=width, $
   if n_elements(dt) eq 0 then dt = 0.1d
   if n_elements(overflowmax) eq 0 then overflowmax = 0.4d
 
-  openr, lun, infile, /get_lun
-  n = 0L
-  readu, lun, n
-  state = dblarr(n, 5)
-  readu, lun, state
-  free_lun, lun
-
+  bub = hopper_ref_read_state(infile)
+  n = n_elements(bub[0, *])
   num = n
-  bub = dblarr(8, num)
-  bub[0, *] = state[*, 0]
-  bub[1, *] = state[*, 1]
-  bub[2, *] = state[*, 2]
-  bub[3, *] = state[*, 3]
-  bub[4, *] = state[*, 4]
-  bub[5, *] = 1.0d / bub[4, *]
-  bub[7, *] = dindgen(num)
 
   extra = {narrow: 0.0d}
   if keyword_set(narrow) then extra.narrow = double(narrow)

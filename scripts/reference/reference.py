@@ -118,6 +118,7 @@ class StatsRun:
     frame_steps: list[int]  # step count of every saved frame after the opening
     in_hopper: list[int]  # particles with y > 0 at each saved frame
     wall_s: float
+    opening: list[list[float]] | None = None  # [x, y, vx, vy, R] of each particle at the first frame after opening
 
 
 _FRAME_LINE = re.compile(r"^\s*(\d+)/\s*(\d+)\s+(\d+)\s")
@@ -176,13 +177,15 @@ def run_stats(
         steps, flag = _frame_log(log.read_text(errors="replace"))
         jam, frames = read_frames(out)
     frame_no = frames[:, 6].astype(np.int64)
+    first = frames[frame_no == 1]
+    opening = first[np.argsort(first[:, 7])][:, [0, 1, 2, 3, 4]].tolist() if len(first) else None
     in_hopper = np.bincount(frame_no[frames[:, 1] > 0.0], minlength=frame_no.max() + 1)[1:]
     n_frames = int(frame_no.max()) if len(frame_no) else 0
     in_hopper = np.concatenate([in_hopper, np.zeros(max(0, n_frames - len(in_hopper)), np.int64)])
     return StatsRun(
         seed=seed, n_particles=n_particles, w_over_d=w_over_d, g=g, narrow=narrow, dt=dt, overflowmax=overflowmax,
         outcome=EXIT_CONDITIONS[flag], n_left=int(jam[2]) if flag != 1 else 0,
-        frame_steps=steps[:n_frames], in_hopper=[int(v) for v in in_hopper], wall_s=wall,
+        frame_steps=steps[:n_frames], in_hopper=[int(v) for v in in_hopper], wall_s=wall, opening=opening,
     )  # fmt: skip
 
 
@@ -366,6 +369,50 @@ def _cmd_summary(a: argparse.Namespace) -> None:
         Path(a.json).write_text(json.dumps(doc, indent=1) + "\n")
 
 
+def compare_rates(reference: dict, campaign) -> list[dict]:
+    """hopper's discharge rates and clog fractions (an archive of the weeks2017
+    preset on the reference's scenes) beside the 2017 code's (the JSON that
+    `summary --json` writes): per w/d, the relative difference, its z-score, and
+    Fisher's exact test of the clog fractions."""
+    from scipy.stats import fisher_exact
+
+    from hopper.analysis.discharge import campaign_rates
+
+    rates = campaign_rates(campaign)
+    t = campaign.trials
+    rows = []
+    for ref in reference["conditions"]:
+        key = (float(ref["w_over_d"]), float(ref["g"]))
+        if key not in rates:
+            continue
+        mine = rates[key]
+        sel = (t["w_over_d"] == key[0]) & (t["g"] == key[1])
+        outcome = t["outcome"][sel].astype(str)
+        h_clog, h_n = int((outcome == "clogged").sum()), int(((outcome == "clogged") | (outcome == "drained")).sum())
+        r_clog, r_n = int(ref["clogged"]), int(ref["clogged"] + ref["drained"])
+        _, p_fisher = fisher_exact([[h_clog, h_n - h_clog], [r_clog, r_n - r_clog]])
+        diff = mine.rate / ref["rate"] - 1.0
+        se = float(np.hypot(mine.se, ref["rate_se"]))
+        rows.append({
+            "w_over_d": key[0], "g": key[1], "reference_rate": ref["rate"], "reference_se": ref["rate_se"],
+            "reference_trials": ref["rate_trials"], "hopper_rate": mine.rate, "hopper_se": mine.se,
+            "hopper_trials": mine.trials, "relative_difference": diff, "z": (mine.rate - ref["rate"]) / se,
+            "reference_clogs": f"{r_clog}/{r_n}", "hopper_clogs": f"{h_clog}/{h_n}", "fisher_p": float(p_fisher),
+        })  # fmt: skip
+    return rows
+
+
+def _cmd_compare(a: argparse.Namespace) -> None:
+    from hopper.archive import open_archive
+
+    reference = json.loads(Path(a.reference).read_text())
+    for row in compare_rates(reference, open_archive(a.archive)):
+        print(f"w/d {row['w_over_d']:g}: 2017 code {row['reference_rate']:.5f} +- {row['reference_se']:.5f} "
+              f"({row['reference_trials']}), hopper {row['hopper_rate']:.5f} +- {row['hopper_se']:.5f} "
+              f"({row['hopper_trials']}): {100 * row['relative_difference']:+.1f} % (z = {row['z']:+.1f}); clogs "
+              f"{row['reference_clogs']} vs {row['hopper_clogs']}, Fisher p = {row['fisher_p']:.2f}")  # fmt: skip
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--code", help="folder of the 2017 reference code (default: $HOPPER_REF2017)")
@@ -386,6 +433,10 @@ def main(argv: list[str] | None = None) -> int:
     m.add_argument("dirs", nargs="+")
     m.add_argument("--json", help="write the reference data file (e.g. archive/reference/weeks2017_idl.json)")
     m.set_defaults(func=_cmd_summary)
+    c = sub.add_parser("compare", help="hopper's rates (an archive) beside the reference data file")
+    c.add_argument("archive")
+    c.add_argument("--reference", default=str(HERE.parent.parent / "archive" / "reference" / "weeks2017_idl.json"))
+    c.set_defaults(func=_cmd_compare)
     a = p.parse_args(argv)
     if a.cmd == "stats" and a.narrow == 0:
         a.narrow = None
