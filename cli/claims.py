@@ -10,7 +10,6 @@ from pathlib import Path
 
 import typer
 
-from hopper.analysis.claims import ClaimsError, check_claims, write_claims
 from hopper.cli.common import console, err_console, fail
 
 
@@ -21,6 +20,8 @@ def claims(
 ) -> None:
     """Recompute every claim from its archives; write the page (one table, a paragraph and a
     figure per claim) and claims.json, or with --check compare them."""
+    from hopper.analysis.claims import ClaimsError, check_claims, write_claims
+
     try:
         if check:
             problems = check_claims(spec, out)

@@ -31,36 +31,43 @@ def wall_push(dist, radius, F0=1.0, law="linear"):
     return F0 * (1.0 - dist / radius)
 
 
-def wall_forces(x, r, exit_half, angle_deg, half_width=None, floor_y=None, outlet=False, law="linear"):
+def wall_contacts(p, R, exit_half, angle_deg, half_width=None, floor_y=None, outlet=False):
+    """Every wall particle centre p of radius R meets: (inward unit normal, distance)
+    pairs.  The corners follow the 2017 code's rule literally: a corner acts on a
+    particle that touches neither the slanted wall nor (below the exit) the channel
+    wall of its side."""
     a = math.radians(angle_deg)
+    contacts = []
+    for sign in (-1.0, 1.0):
+        corner = np.array([sign * exit_half, 0.0])
+        along = np.array([sign * math.cos(a), math.sin(a)])
+        normal = np.array([-sign * math.sin(a), math.cos(a)])
+        q = p - corner
+        touches = False
+        if q @ along > 0 and q @ normal < R:
+            contacts.append((normal, q @ normal))
+            touches = True
+        if outlet and p[1] < 0:
+            gap = exit_half - sign * p[0]  # distance to the channel wall of this side
+            if gap < R:
+                contacts.append((np.array([-sign, 0.0]), gap))
+                touches = True
+        dist = np.linalg.norm(q)
+        if not touches and q @ along <= 0 and 0 < dist < R:
+            contacts.append((q / dist, dist))
+    if half_width is not None:
+        contacts.append((np.array([1.0, 0.0]), p[0] + half_width))
+        contacts.append((np.array([-1.0, 0.0]), half_width - p[0]))
+    if floor_y is not None:
+        contacts.append((np.array([0.0, 1.0]), p[1] - floor_y))
+    return [(n, d) for n, d in contacts if d < R]
+
+
+def wall_forces(x, r, exit_half, angle_deg, half_width=None, floor_y=None, outlet=False, law="linear"):
     out = np.zeros_like(x)
     for i, (p, R) in enumerate(zip(x, r)):
-        f = np.zeros(2)
-        for sign in (-1.0, 1.0):
-            corner = np.array([sign * exit_half, 0.0])
-            along = np.array([sign * math.cos(a), math.sin(a)])
-            normal = np.array([-sign * math.sin(a), math.cos(a)])
-            q = p - corner
-            # the 2017 code's rule: a corner acts on a particle that touches neither
-            # the slanted wall nor (below the exit) the channel wall of its side
-            touches = False
-            if q @ along > 0 and q @ normal < R:
-                f += normal * wall_push(q @ normal, R, law=law)
-                touches = True
-            if outlet and p[1] < 0:
-                gap = exit_half - sign * p[0]  # distance to the channel wall of this side
-                if gap < R:
-                    f[0] -= sign * wall_push(gap, R, law=law)
-                    touches = True
-            dist = np.linalg.norm(q)
-            if not touches and q @ along <= 0 and 0 < dist < R:
-                f += q / dist * wall_push(dist, R, law=law)
-        if half_width is not None:
-            f[0] += wall_push(p[0] + half_width, R, law=law)
-            f[0] -= wall_push(half_width - p[0], R, law=law)
-        if floor_y is not None:
-            f[1] += wall_push(p[1] - floor_y, R, law=law)
-        out[i] = f
+        for normal, dist in wall_contacts(p, R, exit_half, angle_deg, half_width, floor_y, outlet):
+            out[i] += normal * wall_push(dist, R, law=law)
     return out
 
 
@@ -75,14 +82,13 @@ def velocity_system(x, r, g, exit_half, angle_deg, half_width=None, floor_y=None
     return F, A
 
 
-def implicit_matrix(x, r, g, exit_half, angle_deg, dt, half_width=None, floor_y=None, coupling_range=1.0):
+def implicit_matrix(x, r, g, exit_half, angle_deg, dt, half_width=None, floor_y=None, coupling_range=1.0, outlet=False):
     """F (n, 2) and the dense (2n, 2n) matrix (C + bL) x I2 + dt K of linearly
     implicit Euler, K = radial contact stiffness F0/(Ri+Rj) n n^T per overlapping
     pair plus the walls' normal stiffness F0/R_i n n^T (linear wall law)."""
-    F, A = velocity_system(x, r, g, exit_half, angle_deg, half_width, floor_y, coupling_range)
+    F, A = velocity_system(x, r, g, exit_half, angle_deg, half_width, floor_y, coupling_range, outlet=outlet)
     n = len(r)
     M = np.kron(A, np.eye(2))
-    a = math.radians(angle_deg)
 
     def add_wall(i, normal, dist):
         if dist < r[i]:
@@ -99,19 +105,6 @@ def implicit_matrix(x, r, g, exit_half, angle_deg, dt, half_width=None, floor_y=
                 nn = np.outer(d / dist, d / dist) / s
                 M[2 * i : 2 * i + 2, 2 * i : 2 * i + 2] += dt * nn
                 M[2 * i : 2 * i + 2, 2 * j : 2 * j + 2] -= dt * nn
-        p = x[i]
-        for sign in (-1.0, 1.0):
-            corner = np.array([sign * exit_half, 0.0])
-            along = np.array([sign * math.cos(a), math.sin(a)])
-            normal = np.array([-sign * math.sin(a), math.cos(a)])
-            q = p - corner
-            if q @ along > 0:
-                add_wall(i, normal, q @ normal)
-            elif 0 < np.linalg.norm(q) < r[i]:
-                add_wall(i, q / np.linalg.norm(q), np.linalg.norm(q))
-        if half_width is not None:
-            add_wall(i, np.array([1.0, 0.0]), p[0] + half_width)
-            add_wall(i, np.array([-1.0, 0.0]), half_width - p[0])
-        if floor_y is not None:
-            add_wall(i, np.array([0.0, 1.0]), p[1] - floor_y)
+        for normal, dist in wall_contacts(x[i], r[i], exit_half, angle_deg, half_width, floor_y, outlet):
+            add_wall(i, normal, dist)
     return F, M
