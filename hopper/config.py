@@ -40,6 +40,11 @@ class Scene:
     polydispersity: float = 0.1
     """Standard deviation of R / <R>; radii Gaussian, clipped at +-clip_sigma."""
     clip_sigma: float = 3.0
+    fill: str = "rows"
+    """How the pile starts: 'rows', loose rows that overlap nothing (hopper/scene.py
+    place_in_rows); 'weeks2017', the 2017 code's rows (x pitch 2 + U(-1, 1), rows 1.8
+    apart, y jitter U(-1, 1), starting at y = 1), which overlap, and under which the
+    temporary floor flings the lowest particles up before the pile settles."""
     outlet_walls: bool = True
     """Vertical walls x = +-w/2 below the exit (an exit channel), as the 2017 code
     always has (its `nooutlet` keyword only changes a clamp); False: an open bottom."""
@@ -196,6 +201,7 @@ SOLVERS = ("exact", "lagged")
 PRECISIONS = ("float64", "float32")
 WALL_LAWS = ("linear", "inverse")
 PAIR_LISTS = ("continuous", "weeks2017")
+FILLS = ("rows", "weeks2017")
 LAGGED_STARTS = ("last_stage", "step_mean")
 CLOG_COMPONENTS = ("speed", "vy")
 
@@ -215,14 +221,14 @@ def preset(name: str) -> SimConfig:
       lists each detail and the test that pins it): lagged Jacobi velocities
       started from the step's mean velocity, pairs within 1.1 (R_i + R_j) from a
       contact list refreshed on the code's schedule, inverse wall law, |v_y| clog
-      and settle tests made every 0.4 of distance fallen, slanted walls without
-      side walls, an exit channel below the exit.
+      and settle tests made every 0.4 of distance fallen, the code's overlapping
+      initial rows, slanted walls without side walls, an exit channel below the exit.
     """
     if name == "paper":
         return SimConfig(preset="paper")
     if name == "weeks2017":
         return SimConfig(
-            scene=Scene(half_width=None, outlet_walls=True, wall_angle_deg=WEEKS2017_WALL_ANGLE),
+            scene=Scene(half_width=None, outlet_walls=True, wall_angle_deg=WEEKS2017_WALL_ANGLE, fill="weeks2017"),
             physics=Physics(wall_law="inverse", coupling_range=1.1, pair_list="weeks2017"),
             numerics=Numerics(solver="lagged", lagged_start="step_mean"),
             protocol=Protocol(clog_component="vy", check_every=0.4),
@@ -278,6 +284,8 @@ def validate(cfg: SimConfig) -> SimConfig:
             raise ConfigError(
                 f"half width X = {s.half_width} must exceed the exit half-width w/2 = {s.exit_half_width} by more than 1"
             )
+    if s.fill not in FILLS:
+        raise ConfigError(f"unknown fill {s.fill!r}; choose one of: {', '.join(FILLS)}")
     if not (0.0 <= s.polydispersity < 0.3):
         raise ConfigError(f"polydispersity must lie in [0, 0.3), got {s.polydispersity!r}")
     if not (0.0 < s.clip_sigma <= 5.0):

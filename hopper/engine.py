@@ -597,6 +597,7 @@ class Simulation:
         end.dt, end.skin_half, end.removal_y = S(num.dt), S(0.5 * num.skin), S(pr.removal_y)
         end.clog_component = CLOG_VY if pr.clog_component == "vy" else CLOG_SPEED
         end.check_mode = int(pr.check_every is not None)
+        end.settle_step_test = int(self.config.scene.fill != "weeks2017")
         for name in ("radius", "trial_status", "trial_time", "x", "v_last", "v_step", "reversals", "reversal_speed",
                      "alive", "exited", "exit_time", "trial_check", "trial_removed"):  # fmt: skip
             setattr(end, name, getattr(st, name))

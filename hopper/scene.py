@@ -122,6 +122,36 @@ def place_in_rows(radii: np.ndarray, geometry: HopperGeometry, floor_y: float, r
     return pos
 
 
+def place_weeks2017_rows(radii: np.ndarray, geometry: HopperGeometry, rng: np.random.Generator) -> np.ndarray:
+    """Initial centres [<R>], shape (n, 2), float64, as the 2017 code places them
+    (hopperbub16's starting positions, with NumPy's draws for its two uniform
+    samples ranx, rany in [-1, 1)): a row starts at x = -w/2 + 1 (later rows at the
+    left wall's x at the row's height, + 1 + ranx_i), y = 1 + 1.8 k + rany_i;
+    particles are set 2 + ranx_i apart until x passes the right wall's x at the
+    row's height minus 1 (or the side wall X, when there is one).  Particles
+    overlap each other, the walls and the temporary floor."""
+    n = len(radii)
+    ranx = (rng.uniform(size=n) - 0.5) * 2.0
+    rany = (rng.uniform(size=n) - 0.5) * 2.0
+    half = geometry.exit_half_width
+    cot = math.cos(geometry.angle_rad) / math.sin(geometry.angle_rad)
+    narrow = geometry.half_width
+    pos = np.empty((n, 2))
+    x0, y0 = -half + 1.0, 1.0
+    for i in range(n):
+        pos[i] = (x0, y0 + rany[i])
+        x0 += 2.0 + ranx[i]
+        thresh = half + y0 * cot - 1.0
+        if narrow is not None:
+            thresh = min(thresh, narrow)
+        if x0 > thresh:
+            y0 += 1.8
+            x0 = -half - y0 * cot + ranx[i] + 1.0
+            if narrow is not None:
+                x0 = max(x0, -narrow + 1.0 + ranx[i])
+    return pos
+
+
 def trial_rng(seed: int) -> np.random.Generator:
     """The generator that draws a trial's radii and placement from its seed."""
     return np.random.default_rng(np.random.SeedSequence(int(seed)))
@@ -131,5 +161,8 @@ def initial_state(scene: Scene, floor_y: float, seed: int) -> tuple[np.ndarray, 
     """(positions (n, 2) [<R>], radii (n,) [<R>]) of a trial, both float64, from its seed."""
     rng = trial_rng(seed)
     radii = draw_radii(scene.n_particles, scene.polydispersity, scene.clip_sigma, rng)
-    positions = place_in_rows(radii, HopperGeometry.from_scene(scene), floor_y, rng)
+    geometry = HopperGeometry.from_scene(scene)
+    if scene.fill == "weeks2017":
+        return place_weeks2017_rows(radii, geometry, rng), radii
+    positions = place_in_rows(radii, geometry, floor_y, rng)
     return positions, radii

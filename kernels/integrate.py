@@ -148,6 +148,7 @@ def integrate_kernels(scalar):
         chunk_vmax: wp.array(dtype=scalar)  # out: (1,) max speed over the chunk
         stale: wp.array(dtype=wp.int32)  # out: (1,) some list went stale
         check_mode: int  # 1: removal only at steps whose trial_check is set (Protocol.check_every)
+        settle_step_test: int  # 0: no step-length test while settling (Scene.fill = weeks2017)
         trial_check: wp.array(dtype=wp.int32)  # (T,) 1: this step makes the tests and removals
         trial_removed: wp.array(dtype=wp.int32)  # out: (T,) 1 once a particle of the trial is removed
 
@@ -183,10 +184,13 @@ def integrate_kernels(scalar):
         rest_speed = wp.max(speed, wp.length(vs))
         rest_vy = wp.max(wp.abs(ve[1]), wp.abs(vs[1]))
         # A step longer than half a radius or half the skin is a blow-up or a step
-        # no neighbour list can follow.  NaN fails every comparison: this also
-        # catches non-finite values.
+        # no neighbour list can follow, except while settling from the 2017 code's
+        # fill, whose floor flings the particles under it upward (the lists are
+        # fresh at every step then: the chunk is one step).  Non-finite values fail
+        # the position test below too.
         if not (speed * e.dt < wp.min(scalar(0.5) * e.radius[i], e.skin_half)):
-            wp.atomic_max(e.trial_unstable, t, BLOW_UP)
+            if e.settle_step_test != 0 or e.trial_status[t] != SETTLING:
+                wp.atomic_max(e.trial_unstable, t, BLOW_UP)
         if not (wp.abs(p[0]) + wp.abs(p[1]) < scalar(1.0e7)):
             wp.atomic_max(e.trial_unstable, t, BLOW_UP)
         # The per-trial count and maxima of these are taken by reduce_trials (a

@@ -173,3 +173,48 @@ def test_missing_gdl_or_code_is_one_clear_line(tmp_path, monkeypatch, capsys):
     assert reference.main(["--code", str(tmp_path), "stats", "--w-over-d", "1.5", "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip()
     assert "does not hold hopperbub16.pro" in err and "\n" not in err
+
+
+def test_the_2017_fill_places_rows_as_the_code_does():
+    """hopperbub16's start: rows 1.8 apart from y = 1 (each particle jittered by
+    U(-1, 1) in y), particles 2 + U(-1, 1) apart along a row, a row ending once x
+    passes the right wall's x at the row's height less 1 (or the side wall), the
+    next starting 1 + U(-1, 1) inside the left wall."""
+    import math
+
+    from hopper.scene import HopperGeometry, draw_radii, place_weeks2017_rows
+
+    cfg = preset("weeks2017")
+    scene = replace(cfg.scene, n_particles=300, half_width=None, w_over_d=1.5)
+    geometry = HopperGeometry.from_scene(scene)
+    rng = np.random.default_rng(3)
+    radii = draw_radii(300, 0.1, 3.0, rng)
+    pos = place_weeks2017_rows(radii, geometry, rng)
+    steps = np.diff(pos[:, 0])
+    starts = np.flatnonzero(steps < 0) + 1  # a row starts back at the left wall
+    rows = np.zeros(len(pos), int)
+    rows[starts] = 1
+    rows = np.cumsum(rows)
+    assert len(starts) >= 5
+    assert np.all(np.abs(pos[:, 1] - (1.0 + 1.8 * rows)) <= 1.0)  # y jitter within +-1 of the row's height
+    inside = np.ones(len(steps), bool)
+    inside[starts - 1] = False
+    assert np.all((steps[inside] >= 1.0) & (steps[inside] <= 3.0))  # 2 + U(-1, 1) along a row
+    cot = math.cos(geometry.angle_rad) / math.sin(geometry.angle_rad)
+    y0 = 1.0 + 1.8 * rows[starts]
+    left = -geometry.exit_half_width - y0 * cot + 1.0  # the start before its jitter
+    assert np.all(np.abs(pos[starts, 0] - left) <= 1.0)
+    right = geometry.exit_half_width + (y0 - 1.8) * cot - 1.0  # the row before ends past this
+    assert np.all(pos[starts - 1, 0] <= right + 1e-12)
+    assert np.all(pos[starts - 1, 0] + 2.0 + 1.0 > right)  # ... and its next site would have passed it
+
+
+def test_a_trial_settles_from_the_2017_fill_and_drains():
+    """The 2017 fill overlaps the floor: its lowest particles are flung up by the
+    inverse-law floor (up to 99 F0) in the first steps.  hopper follows that (no
+    step-length test while settling from this fill) and the trial settles, opens
+    and drains."""
+    cfg = preset("weeks2017")
+    cfg = replace(cfg, scene=replace(cfg.scene, n_particles=40, half_width=6.0, fill="weeks2017"))
+    r = Simulation(cfg, [TrialSpec(3.0, 0.05, 1)], "cpu").run()[0]
+    assert r.outcome == "drained" and r.t_settle > 0 and r.message == ""
