@@ -1,12 +1,17 @@
-"""A sweep's trial seeds, and how an archive's trials sit in that sequence.
+"""Trial seeds: how each run derives them, and how an archive's trials sit in that sequence.
 
-Trial k (k = 0, 1, ...) of condition (w/d, g) in a sweep gets
-``condition_base_seed(campaign_seed, w/d, g) + k`` (:data:`SEED_DERIVATION`,
-recorded in every append's provenance with ``sweep_campaign_seed``;
-:mod:`hopper.sweep` explains the choice).  Knowing k for every archived trial
-tells whether a condition's trials are its first k = 0 .. n-1 or have holes:
-a launch stopped before its slowest trials ended keeps the quick ones (the early
-clogs), and such a subset is biased (:func:`seed_coverage`).
+New archives, of `hopper sweep` and `hopper sim` alike, give trial k (k = 0, 1, ...)
+of condition (w/d, g) the seed ``condition_base_seed(campaign_seed, w/d, g) + k``
+(:data:`SEED_DERIVATION`, ``sha256-v1``), recorded in every append's provenance
+(``seed_derivation``, ``sweep_campaign_seed``); docs/campaigns.md explains the
+choice.  Archives whose trials were made with ``seed = campaign seed + k`` at every
+condition (:data:`OFFSET_DERIVATION`, ``offset-v0``: provenance without
+``seed_derivation``, or with that value) keep that scheme when `hopper sim`
+appends to them (:func:`archive_seed_scheme`), so that a campaign holds one
+scheme; replaying any trial needs only its stored seed.  Knowing k for every
+archived trial tells whether a condition's trials are its first k = 0 .. n-1 or
+have holes: a launch stopped before its slowest trials ended keeps the quick ones
+(the early clogs), and such a subset is biased (:func:`seed_coverage`).
 """
 
 from __future__ import annotations
@@ -17,11 +22,19 @@ from typing import Any
 
 import numpy as np
 
+from hopper.config import ConfigError
+
 SEED_DERIVATION = (
     "sha256-v1: seed(k) = (int.from_bytes(sha256(f'hopper-sweep:{campaign_seed}:{w_over_d!r}:{g!r}'"
     ".encode()).digest()[:8], 'big') >> 3) + k, k = 0, 1, ... trials-1 per condition"
 )
-"""The seed derivation, as recorded in the provenance key ``seed_derivation``."""
+"""The seed derivation of new archives, as recorded in the provenance key ``seed_derivation``."""
+
+OFFSET_DERIVATION = "offset-v0: seed(k) = campaign_seed + k, k = 0, 1, ... at every condition"
+"""The seeds of archives whose appends record no ``seed_derivation`` (or this one)."""
+
+MAX_SEED = 2**63 - 1
+"""Seeds are int64."""
 
 MAX_TRIALS = 10_000_000
 """Per condition; with bases below 2**61 every seed fits in int64."""
@@ -44,6 +57,54 @@ def condition_seeds(campaign_seed: int, w_over_d: float, g: float, trials: int) 
 
 
 @dataclass(frozen=True)
+class SeedScheme:
+    """How a run derives its trials' seeds: a derivation and a campaign seed."""
+
+    derivation: str
+    """:data:`SEED_DERIVATION` or :data:`OFFSET_DERIVATION`."""
+    campaign_seed: int
+
+    def seed(self, w_over_d: float, g: float, k: int) -> int:
+        """Seed of trial k (k = 0, 1, ...) of condition (w/d, g)."""
+        if self.derivation == OFFSET_DERIVATION:
+            return self.campaign_seed + int(k)
+        return trial_seed(self.campaign_seed, w_over_d, g, k)
+
+    def provenance(self) -> dict[str, Any]:
+        """What every append of the run records of it."""
+        return {"seed_derivation": self.derivation, "sweep_campaign_seed": self.campaign_seed}
+
+
+def archive_seed_scheme(path: Any, appends: list[dict[str, Any]], n_trials: int, seed: int | None) -> SeedScheme:
+    """The scheme by which trials appended to an archive get their seeds, the
+    archive's own: an archive whose appends record :data:`SEED_DERIVATION` keeps
+    its campaign seed (``seed``, if given, must be it: two campaigns in one archive
+    would share no seed sequence); one holding trials but no derivation, or
+    :data:`OFFSET_DERIVATION`, keeps ``seed + k`` (``seed`` None: 0); a new or
+    empty one takes :data:`SEED_DERIVATION` with ``seed`` (None: 0).
+
+    Raises ConfigError (one line) for a derivation this module does not know or a
+    ``seed`` other than the archive's campaign seed.
+    """
+    known = (SEED_DERIVATION, OFFSET_DERIVATION)
+    for a in appends:
+        derivation = a.get("seed_derivation")
+        if derivation is not None and derivation not in known:
+            raise ConfigError(f"{path} derives its seeds by {derivation!r}, which this hopper does not know; "
+                              "append with the hopper that made it, or use another --out")  # fmt: skip
+    hashed = [a for a in appends if a.get("seed_derivation") == SEED_DERIVATION and "sweep_campaign_seed" in a]
+    if hashed:
+        campaign = int(hashed[0]["sweep_campaign_seed"])
+        if seed is not None and seed != campaign:
+            raise ConfigError(f"{path} holds the trials of campaign seed {campaign}; --seed {seed} would start another "
+                              f"seed sequence in it: leave --seed out (or give {campaign}), or use another --out")  # fmt: skip
+        return SeedScheme(SEED_DERIVATION, campaign)
+    if n_trials > 0 or any(a.get("seed_derivation") == OFFSET_DERIVATION for a in appends):
+        return SeedScheme(OFFSET_DERIVATION, seed or 0)
+    return SeedScheme(SEED_DERIVATION, seed or 0)
+
+
+@dataclass(frozen=True)
 class SeedCoverage:
     """Where one condition's archived trials sit in its sweep's sequence k = 0, 1, ...
 
@@ -62,7 +123,7 @@ class SeedCoverage:
     missing: int
     """Values of k below the highest held k that are not held."""
     outside: int
-    """Trials of the condition with a seed outside the sequence (e.g. added by `hopper sim`)."""
+    """Trials of the condition with a seed outside the sequence (e.g. of `seed + k`, or another campaign seed)."""
 
     @property
     def has_holes(self) -> bool:
@@ -97,8 +158,8 @@ def trial_indices(trials: dict[str, np.ndarray], appends: list[dict[str, Any]]) 
 def seed_coverage(trials: dict[str, np.ndarray], appends: list[dict[str, Any]]) -> list[SeedCoverage]:
     """Per condition (sorted by w/d, g), how its trials cover k = 0, 1, ...
 
-    Empty when no trial comes from a sweep (e.g. an archive of `hopper sim`, whose
-    seeds continue from its --seed and have no holes to find)."""
+    Empty when no trial's seed has a known k (an archive of :data:`OFFSET_DERIVATION`,
+    whose appends record no campaign seed)."""
     return _coverage(trials, trial_indices(trials, appends))
 
 
