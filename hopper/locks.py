@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -25,29 +26,50 @@ def _same_file(fd: int, path: Path) -> bool:
     return (held.st_dev, held.st_ino) == (named.st_dev, named.st_ino)
 
 
+def _alone(fd: int, locked: bool, shared: bool) -> bool:
+    """Whether this holder is the lock's only one: an exclusive holder is; a
+    shared one is if it can take the lock exclusively now (converting a flock is
+    not atomic, so a failed try may lose the shared lock: asked on exit only)."""
+    if not locked or not shared:
+        return True
+    import fcntl
+
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        return False
+    return True
+
+
 @contextlib.contextmanager
 def hold(
     path: str | os.PathLike,
     blocking: bool = True,
     busy: Callable[[], Exception] | None = None,
     remove_if: Callable[[], bool] | None = None,
+    shared: bool = False,
+    patience: float = 0.0,
 ) -> Iterator[bool]:
-    """Hold an exclusive flock on the file `path`, creating it (and its folder,
-    whose parent must exist) if missing.
+    """Hold a flock on the file `path`, exclusive (or `shared` with other shared
+    holders), creating it (and its folder, whose parent must exist) if missing.
 
     blocking: wait for another holder to let go; if False, raise ``busy()``
-    (default BlockingIOError) when another process holds it.
-    remove_if: asked on exit while the lock is still held; if it returns True the
-    lock file is removed, and its folder if that leaves it empty.
+    (default BlockingIOError) when another process holds it, after trying again
+    for `patience` seconds.
+    remove_if: asked on exit while the lock is still held, and only by its sole
+    holder (a shared holder first tries to take it exclusively, without waiting);
+    if it returns True the lock file is removed, and its folder if that leaves it
+    empty.
 
     Yields True, or False where the filesystem has no flock (the caller then runs
-    unlocked, as before locks existed).
+    unlocked).
     """
     try:
         import fcntl
     except ImportError:  # Windows: no flock
         fcntl = None
     path = Path(path)
+    deadline = time.monotonic() + patience
     while True:
         path.parent.mkdir(exist_ok=True)
         try:
@@ -57,10 +79,13 @@ def hold(
         try:
             if fcntl is None:
                 raise OSError("no flock")
-            fcntl.flock(fd, fcntl.LOCK_EX | (0 if blocking else fcntl.LOCK_NB))
+            fcntl.flock(fd, (fcntl.LOCK_SH if shared else fcntl.LOCK_EX) | (0 if blocking else fcntl.LOCK_NB))
             locked = True
         except BlockingIOError:
             os.close(fd)
+            if time.monotonic() < deadline:
+                time.sleep(0.05)
+                continue
             if busy is None:
                 raise
             raise busy() from None
@@ -74,7 +99,7 @@ def hold(
         yield locked
     finally:
         try:
-            if remove_if is not None and remove_if():
+            if remove_if is not None and _alone(fd, locked, shared) and remove_if():
                 with contextlib.suppress(OSError):
                     path.unlink()
                 with contextlib.suppress(OSError):
