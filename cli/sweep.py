@@ -176,6 +176,11 @@ def sweep(
             on_progress=on_progress,
         )  # fmt: skip
 
+    _print_summary(summary, spec)
+
+
+def _print_summary(summary, spec) -> None:
+    """Each archive's table and count, the cost, and what is wrong (exit 1)."""
     from hopper.cli.sim import summary_table
 
     for o in summary.campaigns:

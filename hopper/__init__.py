@@ -13,7 +13,7 @@ __all__ = ["Archive", "FinalState", "Results", "fit", "make_config", "open_archi
 
 
 def __getattr__(name: str):
-    # `hopper.sweep` is the module hopper/sweep.py, which makes itself callable as
+    # `hopper.sweep` is the package hopper/sweep/, which makes itself callable as
     # hopper.api.sweep (a function of that name here would be replaced by the module
     # as soon as anything imports it); imported on first use, so import stays light.
     if name == "sweep":

@@ -1,39 +1,46 @@
-"""Orchestration: trials -> batches -> devices/workers -> archive.
+"""The campaign layer: what every archived result passes through, and what records it.
 
-`hopper sim` is a thin shell over :func:`run_campaign`; `hopper sweep` (grids,
-shards, resume, Dask) over :func:`hopper.sweep.run_sweep`, which shares
-:func:`provenance` with it.
+Runs are made by :mod:`hopper.sweep` (`hopper sweep`: :func:`hopper.sweep.run_sweep`;
+`hopper sim`: :func:`hopper.sweep.run_condition`, a one-point sweep); this module
+holds what they share with the rest of hopper:
 
-Seeds: in `hopper sim`, trial k of a condition gets seed = campaign seed + k.
-Appending to an existing archive continues after the seeds it already holds for
-that condition (and those other runs on the archive are running:
-:mod:`hopper.claims`), so a trial (w/d, g, seed) is never run twice.  A sweep derives
-each condition's seeds from the campaign seed and the condition instead (see
-:data:`hopper.sweep.SEED_DERIVATION`, recorded in the archive's provenance), so
-that the trials of different conditions are independent.
+- :func:`archivable`: every result the engine returns passes through it before it
+  is archived (a worker's shard) or compared with an archived one (`hopper verify`);
+- :func:`provenance` and :func:`git_commit`: where and how trials were made;
+- :func:`run_campaign`: given trials (explicit seeds) through the same runner.
 """
 
 from __future__ import annotations
 
-import concurrent.futures as futures
+import contextlib
 import datetime as _dt
-import itertools
-import multiprocessing
 import os
 import platform
 import subprocess
 import sys
-import time
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Collection, Iterable, Iterator, Sequence
+from typing import Callable, Collection, Sequence
 
 import numpy as np
 
 import hopper
 from hopper.config import SimConfig
-from hopper.engine import Simulation, TrialSpec
-from hopper.outcomes import UNSTABLE, TrialResult
+from hopper.outcomes import TrialResult
+
+
+def archivable(results: Sequence[TrialResult], config: SimConfig) -> list[TrialResult]:
+    """The engine's results of one launch, as they are archived: the one place
+    where the campaign layer completes a result before it is written to a shard
+    (:mod:`hopper.sweep.worker`; merges copy archived results as they are) or
+    compared with an archived one (:mod:`hopper.verify`).
+
+    config: the launch's base configuration; each result carries its own
+    condition (``config.with_condition(r.w_over_d, r.g)`` is the one it ran with).
+    Unstable results pass too (they are reported, never archived).
+    """
+    return list(results)
 
 
 @dataclass
@@ -41,7 +48,9 @@ class CampaignSummary:
     """What a run produced: archived trials, failures, cost."""
 
     results: list[TrialResult] = field(default_factory=list)
-    failures: list[TrialResult] = field(default_factory=list)
+    """The archived trials (when kept), by seed."""
+    failures: list = field(default_factory=list)
+    """Trials stopped as unstable (:class:`hopper.sweep.TrialSummary`: condition, seed, message)."""
     wall_time: float = 0.0
     particle_steps: int = 0
     """Sum over trials of steps x N (each trial's own steps)."""
@@ -90,138 +99,54 @@ def provenance(device: str, precision: str, command_line: str | None = None) -> 
     }
 
 
-def _run_batch(config_json: str, specs: Sequence[TrialSpec], device: str, save_every: int | None = None) -> list[TrialResult]:
-    """Worker entry point (a separate process on the CPU); reports in-trial
-    progress to :func:`hopper.progress.worker_sink` when the pool set one."""
-    from hopper.progress import worker_sink
-    from hopper.warp_setup import init_warp
+def read_results(path: str | os.PathLike, keys: Collection[tuple[float, float, int]]) -> list[TrialResult]:
+    """The archived trials (w/d, g, seed) `keys` of an archive, by seed."""
+    from hopper.archive import open_archive
 
-    init_warp()
-    config = SimConfig.from_json(config_json)
-    return Simulation(config, specs, device, save_every=save_every).run(progress=_meter(config, specs, worker_sink()))
-
-
-def _meter(config: SimConfig, specs: Sequence[TrialSpec], sink):
-    """Simulation.run's `progress` for a batch: particles out per trial to `sink` (None: no callback)."""
-    if sink is None:
-        return None
-    from hopper.progress import TrialMeter
-
-    return TrialMeter([(s.w_over_d, s.g, s.seed) for s in specs], config.scene.n_particles, sink)
-
-
-FLUSH_SECONDS = 20.0
-"""An in-process batch archives the trials that ended at most this often."""
-
-
-class ThrottledFlush:
-    """The `on_finished` of :meth:`Simulation.run`: collects the trials that ended
-    and hands them to `flush` at most every `seconds` (an archive append rewrites
-    the file), and the rest on :meth:`close`.  So a long launch killed midway keeps
-    what finished, at a bounded cost."""
-
-    def __init__(self, flush: Callable[[list[TrialResult]], None], seconds: float = FLUSH_SECONDS):
-        self._flush, self._seconds = flush, seconds
-        self._ended: list[TrialResult] = []
-        self._last = time.perf_counter()
-
-    def __call__(self, results: list[TrialResult]) -> None:
-        self._ended.extend(results)
-        if time.perf_counter() - self._last >= self._seconds:
-            self.close()
-
-    def close(self) -> None:
-        ended, self._ended = self._ended, []
-        self._flush(ended)
-        self._last = time.perf_counter()
-
-
-def default_batch_size(device: str, n_trials: int, workers: int) -> int:
-    """CPU: one trial per task, so that workers stay busy and each finished trial
-    is archived at once.  CUDA: every trial in one launch (up to 4096)."""
-    if device.startswith("cuda"):
-        return max(1, min(n_trials, 4096))
-    return 1
-
-
-def _batches(specs: Iterable[TrialSpec], size: int) -> Iterator[list[TrialSpec]]:
-    it = iter(specs)
-    while batch := list(itertools.islice(it, size)):
-        yield batch
+    campaign = open_archive(path)
+    t = campaign.trials
+    wanted = set(keys)
+    rows = [k for k, key in enumerate(zip(t["w_over_d"].tolist(), t["g"].tolist(), t["seed"].tolist())) if key in wanted]
+    return sorted((campaign.result(k) for k in rows), key=lambda r: (r.seed, r.w_over_d, r.g))
 
 
 def run_campaign(
     config: SimConfig,
-    specs: Collection[TrialSpec],
+    specs: Collection,
     device: str = "cpu",
     workers: int = 1,
     batch_size: int | None = None,
     archive_path: str | os.PathLike | None = None,
     provenance_info: dict | None = None,
-    on_trials_done: Callable[[list[TrialResult]], None] | None = None,
+    on_trials_done: Callable[[list], None] | None = None,
     save_every: int | None = None,
     keep_results: bool = True,
     on_progress: Callable[[tuple[float, float, int], int, int, bool], None] | None = None,
 ) -> CampaignSummary:
-    """Run trials in batches, archiving each finished batch at once.
+    """Run the trials `specs` (:class:`hopper.engine.TrialSpec`: condition and
+    seed) through the sweep's runner (:func:`hopper.sweep.run_trial_list`: tasks,
+    workers, shards) and append them to `archive_path` (None: a temporary
+    archive, read back and removed).
 
-    specs: any sized iterable; it is iterated lazily, one batch as a worker
-    needs it (at most two batches per worker ahead), so its items may be made
-    on demand (:class:`hopper.claims.ClaimedSpecs` takes seeds as they run).
+    provenance_info: recorded with every append.  on_trials_done(trials): the
+    :class:`hopper.sweep.TrialSummary` of trials as they end (unstable ones
+    included).  keep_results: return the archived TrialResults in the summary's
+    `results`.  on_progress: a :data:`hopper.progress.ProgressSink`.
     Unstable trials are never archived; they are returned in `failures`.
-    save_every: store every particle's position every this many steps (frames,
-    for `hopper show --movie`; see :class:`~hopper.engine.Simulation`).
-    keep_results: keep every archived TrialResult in the summary's `results`
-    (False: a long campaign's memory stays bounded; `on_trials_done` sees them).
-    on_progress: a :data:`hopper.progress.ProgressSink`, told the particles out
-    of each running trial, from worker processes too, about twice a second.
     """
-    from hopper.archive import append_trials
+    from hopper.sweep import run_trial_list
 
-    n_trials = len(specs)
-    batch_size = batch_size or default_batch_size(device, n_trials, workers)
-    batches = _batches(specs, batch_size)
-    summary = CampaignSummary()
-    t0 = time.perf_counter()
-    prov = provenance_info or provenance(device, config.numerics.precision)
+    keys = [(float(s.w_over_d), float(s.g), int(s.seed)) for s in specs]
+    with tempfile.TemporaryDirectory(prefix="hopper-") if archive_path is None else contextlib.nullcontext() as tmp:
+        path = Path(tmp) / "trials.h5" if archive_path is None else Path(archive_path)
 
-    def finish(results: list[TrialResult]) -> None:
-        good = [r for r in results if r.outcome != UNSTABLE]
-        summary.failures.extend(r for r in results if r.outcome == UNSTABLE)
-        if archive_path is not None and good:
-            append_trials(archive_path, config, good, prov)
-        if keep_results:
-            summary.results.extend(good)
-        summary.particle_steps += sum(r.steps * r.n_particles for r in results)
-        if on_trials_done is not None:
-            on_trials_done(results)
+        def report(rep) -> None:
+            if on_trials_done is not None:
+                on_trials_done(rep.trials + rep.failures)
 
-    if workers <= 1 or device.startswith("cuda") or n_trials <= batch_size:
-        for batch in batches:
-            ended = ThrottledFlush(finish)  # archive trials as they end
-            sim = Simulation(config, batch, device, save_every=save_every)
-            sim.run(on_finished=ended, progress=_meter(config, batch, on_progress))
-            ended.close()
-    else:
-        from hopper.progress import ProgressRelay
-
-        ctx = multiprocessing.get_context("spawn")
-        relay = ProgressRelay(ctx, on_progress)
-        with futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=relay.initializer,
-                                         initargs=relay.initargs) as pool:  # fmt: skip
-            pending: set = set()
-            try:
-                for batch in itertools.chain(batches, [None]):
-                    while pending and (batch is None or len(pending) >= 2 * workers):
-                        done, pending = futures.wait(pending, timeout=0.25, return_when=futures.FIRST_COMPLETED)
-                        relay.drain()
-                        for fut in done:
-                            finish(fut.result())
-                    if batch is not None:
-                        pending.add(pool.submit(_run_batch, config.to_json(), batch, device, save_every))
-            except BaseException:
-                for fut in pending:
-                    fut.cancel()
-                raise
-    summary.wall_time = time.perf_counter() - t0
-    return summary
+        sweep = run_trial_list(config, path, keys, device=device, workers=max(1, min(workers, len(keys))),
+                               batch=batch_size, save_every=save_every, provenance=provenance_info, on_report=report,
+                               on_progress=on_progress)  # fmt: skip
+        ran = {(t.w_over_d, t.g, t.seed) for t in sweep.campaigns[0].trials}
+        results = read_results(path, ran) if keep_results and ran else []
+    return CampaignSummary(results, list(sweep.failures), sweep.wall_time, sweep.particle_steps)

@@ -348,7 +348,7 @@ def test_a_second_sweep_on_the_same_archive_is_refused(tmp_path):
     fd = os.open(folder / "sweep.lock", os.O_RDWR | os.O_CREAT)
     try:
         fcntl.flock(fd, fcntl.LOCK_EX)
-        with pytest.raises(SweepError, match="another hopper sweep is writing"):
+        with pytest.raises(SweepError, match="another hopper sweep or sim is writing"):
             run_sweep(tiny_spec(out, trials=1), resume=True)
     finally:
         os.close(fd)
@@ -465,7 +465,7 @@ def test_one_launch_of_mixed_conditions_archives_as_trials_end(tmp_path, monkeyp
     in one launch, shard appended as trials end) gives the per-trial results of
     the one-trial-per-launch path; here on the CPU."""
     import hopper.archive as archive_module
-    import hopper.sweep as sweep_module
+    import hopper.sweep.worker as worker
 
     reference = tmp_path / "ref.h5"
     run_sweep(tiny_spec(reference, trials=3, w=(0.6, 2.0, 3.0)))
@@ -478,8 +478,8 @@ def test_one_launch_of_mixed_conditions_archives_as_trials_end(tmp_path, monkeyp
         return original(path, config, results, prov)
 
     monkeypatch.setattr(archive_module, "append_trials", counting_append)
-    monkeypatch.setattr(sweep_module, "_launches", lambda device, specs: [specs])
-    monkeypatch.setattr(sweep_module, "SHARD_FLUSH_SECONDS", 0.0)
+    monkeypatch.setattr(worker, "_launches", lambda device, specs: [specs])
+    monkeypatch.setattr(worker, "SHARD_FLUSH_SECONDS", 0.0)
     out = tmp_path / "mixed.h5"
     summary = run_sweep(tiny_spec(out, trials=3, w=(0.6, 2.0, 3.0)), batch=9)
     assert summary.campaigns[0].complete
@@ -490,11 +490,11 @@ def test_one_launch_of_mixed_conditions_archives_as_trials_end(tmp_path, monkeyp
 def test_cuda_tasks_group_trials_by_g_largest_first(tmp_path, monkeypatch):
     """A launch lasts as long as its slowest trial: multi-trial tasks hold one g
     each where they can, largest g first, conditions round-robin inside."""
-    import hopper.sweep as sweep_module
+    import hopper.sweep.executors as executors
+    from hopper.sweep import TaskReport
 
     seen = []
-    monkeypatch.setattr(sweep_module, "run_task", lambda task: seen.append(task.trials) or sweep_module.TaskReport(task.campaign, None))
-    monkeypatch.setattr(sweep_module, "_execute", lambda tasks, *a, **k: (sweep_module.run_task(t) for t in tasks))
+    monkeypatch.setattr(executors, "execute", lambda tasks, *a, **k: (seen.append(t.trials) or TaskReport(t.campaign, None) for t in tasks))
     spec = tiny_spec(tmp_path / "g.h5", trials=2, w=(0.6, 2.0), g=(0.02, 0.1))
     run_sweep(spec, batch=4)
     assert [[(w, g) for w, g, _ in t] for t in seen] == [
@@ -508,14 +508,15 @@ def test_a_launch_killed_midway_continues_its_trials_from_their_checkpoint(tmp_p
     """A worker saves its running trials' state; a resumed sweep continues them
     from there (not from the start), and the finished archive equals an
     uninterrupted sweep's, trial for trial, bit for bit."""
-    import hopper.sweep as sweep_module
+    import hopper.sweep.shards as shards
+    import hopper.sweep.worker as worker
     from hopper.sweep import list_checkpoints
 
     reference = tmp_path / "ref.h5"
     run_sweep(tiny_spec(reference, trials=3, w=(0.6, 2.0)))
-    monkeypatch.setattr(sweep_module, "_launches", lambda device, specs: [specs])
-    monkeypatch.setattr(sweep_module, "CHECKPOINT_SECONDS", 0.0)
-    original, calls = sweep_module._Checkpointer.maybe, []
+    monkeypatch.setattr(worker, "_launches", lambda device, specs: [specs])
+    monkeypatch.setattr(shards, "CHECKPOINT_SECONDS", 0.0)
+    original, calls = shards.Checkpointer.maybe, []
 
     def killed_after_three(self, sim):
         original(self, sim)
@@ -523,15 +524,51 @@ def test_a_launch_killed_midway_continues_its_trials_from_their_checkpoint(tmp_p
         if len(calls) == 3:
             raise KeyboardInterrupt  # the machine went away
 
-    monkeypatch.setattr(sweep_module._Checkpointer, "maybe", killed_after_three)
+    monkeypatch.setattr(shards.Checkpointer, "maybe", killed_after_three)
     out = tmp_path / "killed.h5"
     with pytest.raises(KeyboardInterrupt):
         run_sweep(tiny_spec(out, trials=3, w=(0.6, 2.0)), batch=6)
     (saved,) = list_checkpoints(shard_folder(out))
-    monkeypatch.setattr(sweep_module._Checkpointer, "maybe", original)
+    monkeypatch.setattr(shards.Checkpointer, "maybe", original)
     resumed_reports = []
     summary = run_sweep(tiny_spec(out, trials=3, w=(0.6, 2.0)), batch=6, resume=True, on_report=resumed_reports.append)
     assert summary.complete and summary.campaigns[0].checkpointed == 6
     assert sum(r.resumed for r in resumed_reports) == 6
     assert by_key(out) == by_key(reference)
     assert not shard_folder(out).exists()  # the spent checkpoint is gone with the shards
+
+
+@pytest.mark.slow
+def test_a_sim_killed_midway_is_continued_from_its_checkpoint_by_the_next_sim(tmp_path, monkeypatch):
+    """`hopper sim` is a one-point sweep: its running trials are checkpointed too,
+    and the next sim on the archive merges what the killed one left and continues
+    its trial from the checkpoint (the lowest free k is that trial's), ending with
+    the trials an uninterrupted sim archives, bit for bit."""
+    import hopper.sweep.shards as shards
+    from hopper.api import make_config
+    from hopper.sweep import list_checkpoints, run_condition
+
+    cfg = make_config(w_over_d=0.6, g=0.1, n_particles=20, half_width=8.0, solver="lagged")
+    reference = tmp_path / "ref.h5"
+    assert run_condition(cfg, reference, trials=2).complete
+    monkeypatch.setattr(shards, "CHECKPOINT_SECONDS", 0.0)
+    original, calls = shards.Checkpointer.maybe, []
+
+    def killed_in_the_second_trial(self, sim):
+        original(self, sim)
+        calls.append(sim.trials[0].seed)
+        if calls.count(trial_seed(0, 0.6, 0.1, 1)) == 3:
+            raise KeyboardInterrupt  # the machine went away
+
+    monkeypatch.setattr(shards.Checkpointer, "maybe", killed_in_the_second_trial)
+    out = tmp_path / "killed.h5"
+    with pytest.raises(KeyboardInterrupt):
+        run_condition(cfg, out, trials=2)
+    assert sorted(s for _, _, s in by_key(out)) == [trial_seed(0, 0.6, 0.1, 0)]  # the first trial was merged
+    (saved,) = list_checkpoints(shard_folder(out))
+    monkeypatch.setattr(shards.Checkpointer, "maybe", original)
+    reports = []
+    summary = run_condition(cfg, out, trials=1, on_report=reports.append)
+    assert summary.complete and sum(r.resumed for r in reports) == 1
+    assert by_key(out) == by_key(reference)
+    assert not shard_folder(out).exists()
