@@ -1,4 +1,4 @@
-"""`hopper sim`: run trials of one condition and append them to a campaign archive."""
+"""`hopper sim`: run trials of one condition and append them to a campaign archive (a one-point sweep)."""
 
 from __future__ import annotations
 
@@ -72,8 +72,9 @@ def sim(
     w_over_d: float = typer.Option(1.6, "--w-over-d", "-w", help="Exit width w in mean diameters d = 2<R>."),
     g: float = typer.Option(1e-2, "--g", "-g", help="Gravity g/F0 (paper: 1e-4 to 3e-2)."),
     particles: Optional[int] = typer.Option(None, "--particles", "-n", help="Particles per trial [preset: 800]."),
-    trials: int = typer.Option(1, "--trials", "-t", help="Trials to run (appended after the seeds the archive holds)."),
-    seed: int = typer.Option(0, "--seed", help="Campaign seed: trial k gets seed + k."),
+    trials: int = typer.Option(1, "--trials", "-t", help="Trials to run (the next k of the condition that the archive lacks)."),
+    seed: Optional[int] = typer.Option(None, "--seed", help="Campaign seed; trial k's seed derives from it and the condition (docs/campaigns.md) [the archive's; 0 for a new one]."),
+    resume: bool = typer.Option(False, "--resume", help="--trials is the condition's total: run only the k < TRIALS the archive lacks."),
     out: Path = typer.Option(Path("campaign.h5"), "--out", "-o", help="Campaign archive (HDF5); appended to if it exists."),
     device: str = typer.Option("cpu", "--device", "-d", help="cpu, cuda or cuda:k."),
     preset_name: str = typer.Option("paper", "--preset", help="paper (the paper's model) or weeks2017 (the 2017 reference code)."),
@@ -86,7 +87,7 @@ def sim(
     half_width: Optional[float] = typer.Option(None, "--half-width", help="Side walls at x = +-X [<R>] [default: none]."),
     wall_angle: Optional[float] = typer.Option(None, "--wall-angle", help="Slanted walls' angle from the horizontal [degrees] [34]."),
     workers: int = typer.Option(0, "--workers", help="CPU worker processes [0: one per core]."),
-    batch: Optional[int] = typer.Option(None, "--batch", help="Trials per launch [CPU: 1, CUDA: all]."),
+    batch: Optional[int] = typer.Option(None, "--batch", help="Trials per task [cpu: 1; cuda: all, up to 4096 trials and 4e6 particles per launch]."),
     initial: Optional[Path] = typer.Option(
         None, "--initial",
         help="Start from this state (NPZ or HDF5: position (N, 2), radius (N,), optional velocity (N, 2)) "
@@ -104,28 +105,10 @@ def sim(
 
     from hopper.api import run_trials
     from hopper.outputs import check_output_file
-    from hopper.seeds import MAX_TRIALS
-
-    if not 1 <= trials <= MAX_TRIALS:
-        raise fail(f"--trials must be a positive integer of at most {MAX_TRIALS:,}, got {trials}")
-    if batch is not None and batch < 1:
-        raise fail(f"--batch must be a positive integer, got {batch}")
-    if workers < 0:
-        raise fail(f"--workers must be >= 0, got {workers}")
-    if save_every is not None and save_every < 1:
-        raise fail(f"--save-every must be a positive number of steps, got {save_every}")
-    if out.suffix not in (".h5", ".hdf5"):
-        raise fail(f"--out must end in .h5 or .hdf5, got {out}")
+    _check_options(seed, trials, batch, workers, save_every, out)
     check_output_file(out, "--out")  # before any trial runs
-    state = None
-    if initial is not None:
-        from hopper.initial import read_state_file
-
-        state = read_state_file(initial)
-        if particles is not None and particles != state.n_particles:
-            raise fail(f"--particles {particles} disagrees with the {state.n_particles} particles of --initial {initial}")
-        if trials != 1:
-            raise fail("--initial gives every trial the same start, so the trials would be identical: use --trials 1")
+    state = _initial_state(initial, particles, trials)
+    if state is not None:
         particles = state.n_particles
     cfg = build_config(preset_name, particles, w_over_d, g, dt, solver, integrator, precision, tol, max_time, half_width, wall_angle)
     if state is not None or opened:
@@ -153,8 +136,45 @@ def sim(
             err_console.print(f"[yellow]warning:[/] {escape(text)}", highlight=False, soft_wrap=True)
 
         run = run_trials(cfg, trials=trials, seed=seed, out=out, device=device, workers=workers, batch=batch,
-                         save_every=save_every, command_line=command_line(), on_start=on_start, on_trials_done=on_done,
-                         on_warning=on_warning, on_progress=on_progress, keep_results=False)  # fmt: skip
+                         save_every=save_every, resume=resume, command_line=command_line(), on_start=on_start,
+                         on_trials_done=on_done, on_warning=on_warning, on_progress=on_progress,
+                         keep_results=False)  # fmt: skip
+    _print_run(rows, run, out)
+
+
+def _check_options(seed: Optional[int], trials: int, batch: Optional[int], workers: int, save_every: Optional[int], out: Path) -> None:
+    from hopper.seeds import MAX_TRIALS
+
+    if seed is not None and seed < 0:
+        raise fail(f"--seed must be a non-negative integer, got {seed}")
+    if not 1 <= trials <= MAX_TRIALS:
+        raise fail(f"--trials must be a positive integer of at most {MAX_TRIALS:,}, got {trials}")
+    if batch is not None and batch < 1:
+        raise fail(f"--batch must be a positive integer, got {batch}")
+    if workers < 0:
+        raise fail(f"--workers must be >= 0, got {workers}")
+    if save_every is not None and save_every < 1:
+        raise fail(f"--save-every must be a positive number of steps, got {save_every}")
+    if out.suffix not in (".h5", ".hdf5"):
+        raise fail(f"--out must end in .h5 or .hdf5, got {out}")
+
+
+def _initial_state(initial: Optional[Path], particles: Optional[int], trials: int):
+    """The --initial state (None without it), checked against --particles and --trials."""
+    if initial is None:
+        return None
+    from hopper.initial import read_state_file
+
+    state = read_state_file(initial)
+    if particles is not None and particles != state.n_particles:
+        raise fail(f"--particles {particles} disagrees with the {state.n_particles} particles of --initial {initial}")
+    if trials != 1:
+        raise fail("--initial gives every trial the same start, so the trials would be identical: use --trials 1")
+    return state
+
+
+def _print_run(rows, run, out: Path) -> None:
+    """The run's table, its cost, and its unstable trials (exit 1)."""
     summary, prov = run.summary, run.provenance
     print_table(summary_table(rows, f"{out.name}: this run"), keep=2)
     console.print(f"{len(rows)} trials appended to {out}")

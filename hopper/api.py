@@ -2,7 +2,7 @@
 script or a notebook (docs/python.md).
 
 A thin layer over the library, which does the work: :func:`make_config` over
-:mod:`hopper.config`, :func:`run_trials` over :func:`hopper.campaign.run_campaign`,
+:mod:`hopper.config`, :func:`run_trials` over :func:`hopper.sweep.run_condition`,
 :func:`sweep` over :func:`hopper.sweep.run_sweep`, :func:`open_archive` over
 :func:`hopper.archive.open_archive`, :func:`fit` over
 :func:`hopper.analysis.tables.analyse`.  `hopper sim` calls :func:`make_config`
@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import sys
 import warnings
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
@@ -196,7 +197,7 @@ class Results(_Trials):
     path: Path | None
     """The archive they were appended to (None: not archived)."""
     summary: "CampaignSummary" = field(repr=False)
-    """What :func:`hopper.campaign.run_campaign` returned (cost, failures)."""
+    """What the run produced (cost, failures)."""
     results: list["TrialResult"] = field(init=False, repr=False)
     """The archivable trials as the engine returned them, by seed."""
 
@@ -204,9 +205,10 @@ class Results(_Trials):
         self.results = sorted(self.summary.results, key=lambda r: r.seed)
 
     @property
-    def failures(self) -> list["TrialResult"]:
+    def failures(self) -> list[Any]:
         """Trials stopped as unstable (the integration blew up; ``message`` says
-        what to try): never archived, not in ``trials``."""
+        what to try), as :class:`hopper.sweep.TrialSummary` (w_over_d, g, seed,
+        message, ...): never archived, not in ``trials``."""
         return list(self.summary.failures)
 
     @property
@@ -246,97 +248,106 @@ class Results(_Trials):
         return open_archive(self.path)
 
 
+def _check_counts(**given: int | None) -> None:
+    """trials >= 1 (at most MAX_TRIALS), workers >= 0, batch and save_every >= 1,
+    seed an int64 >= 0; None: not given (all but trials and workers)."""
+    from hopper.config import ConfigError
+    from hopper.seeds import MAX_SEED, MAX_TRIALS
+
+    low = {"trials": 1, "workers": 0, "batch": 1, "save_every": 1, "seed": 0}
+    for name, value in given.items():
+        if value is None and name not in ("trials", "workers"):
+            continue
+        if not isinstance(value, int) or isinstance(value, bool) or value < low[name]:
+            if name == "seed":
+                raise ConfigError(f"--seed must be a non-negative integer, got {value!r}")
+            raise ConfigError(f"{name} must be an integer >= {low[name]}, got {value!r}")
+    if given["trials"] > MAX_TRIALS:
+        raise ConfigError(f"trials must be at most {MAX_TRIALS:,}, got {given['trials']}")
+    if given["seed"] is not None and given["seed"] > MAX_SEED:
+        raise ConfigError(f"--seed must be a non-negative integer of at most 2**63 - 1, got {given['seed']}")
+
+
 def run_trials(
     config: "SimConfig",
     *,
     trials: int = 1,
-    seed: int = 0,
+    seed: int | None = None,
     out: PathLike | None = None,
     device: str = "cpu",
     workers: int = 1,
     batch: int | None = None,
     save_every: int | None = None,
+    resume: bool = False,
     command_line: str | None = None,
     on_start: Callable[[], None] | None = None,
-    on_trials_done: Callable[[list["TrialResult"]], None] | None = None,
+    on_trials_done: Callable[[list[Any]], None] | None = None,
     on_warning: Callable[[str], None] | None = None,
     on_progress: Callable[..., None] | None = None,
     keep_results: bool = True,
 ) -> Results:
     """Run ``trials`` trials of ``config``'s condition, appending each finished
-    trial to the archive ``out`` (created if missing; None: keep them in memory).
+    trial to the archive ``out`` (created if missing; None: keep them in memory):
+    `hopper sim`, a one-point sweep (:func:`hopper.sweep.run_condition`).
 
-    Seeds: trial k gets ``seed + k``, skipping those the archive already holds
-    for the condition and those that other runs on the same archive have taken
-    (hopper/claims.py: seeds are taken a batch at a time as the trials start, so
-    concurrent runs never collide).  ``workers``: CPU worker processes (0: one
-    per core; at most one per trial); ``batch``: trials per launch (CPU: 1,
-    CUDA: all); ``save_every``: store every particle's position every this many
-    steps (frames).  ``on_start()`` is called once the checks have passed, before
-    any trial runs; ``on_trials_done(results)`` as trials end (unstable ones
-    included); ``on_warning(text)`` with each warning of hopper/limits.py (a dt
-    past the stability limit, a run of days); ``on_progress``: a
+    Seeds: trial k of the condition gets seed ``trial_seed(seed, w/d, g, k)``
+    (docs/campaigns.md), taking the next k that the archive does not hold and
+    that no other run on the same archive has taken (hopper/claims.py: seeds are
+    taken a task at a time as the trials start, so concurrent runs never
+    collide); an archive made with ``seed + k`` keeps that scheme.  ``seed``
+    None: the archive's campaign seed (0 for a new one); another one is refused.
+    ``resume``: ``trials`` is the condition's total, and only the k < trials the
+    archive lacks run.  ``workers``: CPU worker processes (0: one per core; at
+    most one per trial); ``batch``: trials per task (CPU: 1; CUDA: all, up to a
+    launch's worth); ``save_every``: store every particle's position every this
+    many steps (frames).  ``on_start()`` is called once the checks have passed,
+    before any trial runs; ``on_trials_done(trials)`` with the summaries
+    (:class:`hopper.sweep.TrialSummary`: w_over_d, g, seed, outcome, n_out,
+    wall_time, message) of trials as they end (unstable ones included);
+    ``on_warning(text)`` with each warning of hopper/limits.py (a dt past the
+    stability limit, a run of days); ``on_progress``: a
     :data:`hopper.progress.ProgressSink` (particles out of each running trial).
-    ``keep_results``: False keeps the
-    summary's results empty (a long campaign's memory stays bounded).
+    ``keep_results``: False keeps the summary's results empty (a long campaign's
+    memory stays bounded).
 
     Raises ConfigError or ArchiveError (one line) before anything runs: a bad
     argument, an unwritable output, an unavailable device, an archive made with
-    another configuration, a run that cannot work (hopper/limits.py).
+    another configuration or campaign seed, a run that cannot work
+    (hopper/limits.py).
     """
-    from hopper.config import ConfigError
-    from hopper.seeds import MAX_TRIALS
+    import tempfile
 
-    for name, value, low in (("trials", trials, 1), ("workers", workers, 0), ("batch", batch, 1),
-                             ("save_every", save_every, 1)):  # fmt: skip
-        if value is None and name in ("batch", "save_every"):
-            continue
-        if not isinstance(value, int) or isinstance(value, bool) or value < low:
-            raise ConfigError(f"{name} must be an integer >= {low}, got {value!r}")
-    if trials > MAX_TRIALS:
-        raise ConfigError(f"trials must be at most {MAX_TRIALS:,}, got {trials}")
-    from hopper.archive import append_trials
-    from hopper.campaign import default_batch_size, provenance, run_campaign
-    from hopper.claims import SeedClaims
+    from hopper.config import ConfigError
+
+    _check_counts(trials=trials, workers=workers, batch=batch, save_every=save_every, seed=seed)
+    from hopper.campaign import CampaignSummary, read_results
     from hopper.limits import check_feasible
-    from hopper.outcomes import UNSTABLE
     from hopper.outputs import check_output_file
+    from hopper.sweep import run_condition
 
     if out is not None:
         out = Path(out)
         if out.suffix not in (".h5", ".hdf5"):
             raise ConfigError(f"the archive must end in .h5 or .hdf5, got {out}")
         check_output_file(out, "the archive")  # before any trial runs
-    w_over_d, g = config.scene.w_over_d, config.physics.g
     n_workers = min(workers or os.cpu_count() or 1, trials)
     for warning in check_feasible(config, trials, device, n_workers, batch):
         if on_warning is not None:
             on_warning(warning)
-    prov = provenance(device, config.numerics.precision, command_line)
-    if out is not None and out.exists():
-        append_trials(out, config, [], prov)  # checks the archive's configuration only
-    batch = batch or default_batch_size(device, trials, n_workers)
-    if out is None:
-        from hopper.engine import TrialSpec
 
-        specs, claims = [TrialSpec(w_over_d, g, seed + k) for k in range(trials)], contextlib.nullcontext()
-    else:
-        claims = SeedClaims(out, w_over_d, g, seed, trials)  # checks the seed
-    with claims:
-        if out is not None:
-            specs = claims.specs(trials, batch)
+    def report(rep) -> None:
+        if on_trials_done is not None:
+            on_trials_done(rep.trials + rep.failures)
 
-        def done(results):
-            if out is not None:
-                claims.archived(r.seed for r in results if r.outcome != UNSTABLE)
-            if on_trials_done is not None:
-                on_trials_done(results)
-
-        if on_start is not None:
-            on_start()
-        summary = run_campaign(config, specs, device, n_workers, batch, out, prov, done, save_every=save_every,
-                               keep_results=keep_results, on_progress=on_progress)  # fmt: skip
-    return Results(config=config, provenance=prov, path=out, summary=summary)
+    with tempfile.TemporaryDirectory(prefix="hopper-") if out is None else contextlib.nullcontext() as tmp:
+        path = Path(tmp) / "trials.h5" if out is None else out  # in memory: a private archive, read back
+        run = run_condition(config, path, trials=trials, seed=seed, resume=resume, device=device, workers=n_workers,
+                            batch=batch, save_every=save_every, command_line=command_line or " ".join(sys.argv),
+                            on_start=on_start, on_report=report, on_progress=on_progress)  # fmt: skip
+        ran = {(t.w_over_d, t.g, t.seed) for t in run.campaigns[0].trials}
+        results = read_results(path, ran) if keep_results and ran else []
+    summary = CampaignSummary(results, list(run.failures), run.wall_time, run.particle_steps)
+    return Results(config=config, provenance=run.provenance, path=out, summary=summary)
 
 
 def simulate(
@@ -346,13 +357,14 @@ def simulate(
     trials: int = 1,
     preset: str = "paper",
     device: str = "cpu",
-    seed: int = 0,
+    seed: int | None = None,
     out: PathLike | None = None,
     *,
     workers: int = 1,
     batch: int | None = None,
     save_every: int | None = None,
-    on_trials_done: Callable[[list["TrialResult"]], None] | None = None,
+    resume: bool = False,
+    on_trials_done: Callable[[list[Any]], None] | None = None,
     **overrides: Any,
 ) -> Results:
     """Simulate ``trials`` trials at one condition (w/d, g): what `hopper sim`
@@ -362,14 +374,14 @@ def simulate(
         w_over_d: exit width w in mean diameters d = 2<R>.
         g: gravity g/F0.
         n_particles: N0 (None: the preset's, 800).
-        trials: how many; trial k gets seed ``seed + k`` (after the seeds ``out``
-            already holds for the condition).
+        trials: how many; they take the next values of k (seed
+            ``trial_seed(seed, w/d, g, k)``) that ``out`` does not hold for the condition.
         preset: 'paper' (the paper's model) or 'weeks2017' (the 2017 reference code).
         device: 'cpu', 'cuda' or 'cuda:k'.
-        seed: the campaign seed.
+        seed: the campaign seed (None: ``out``'s, 0 for a new one).
         out: an archive (.h5) to append every finished trial to, created if
             missing; None: the trials stay in memory only.
-        workers, batch, save_every, on_trials_done: as for :func:`run_trials`.
+        workers, batch, save_every, resume, on_trials_done: as for :func:`run_trials`.
         **overrides: any configuration field by name (:func:`make_config`), e.g.
             ``half_width=10``, ``dt=0.05``, ``solver="lagged"``.
 
@@ -378,7 +390,8 @@ def simulate(
     """
     config = make_config(preset, w_over_d=w_over_d, g=g, n_particles=n_particles, **overrides)
     results = run_trials(config, trials=trials, seed=seed, out=out, device=device, workers=workers, batch=batch,
-                         save_every=save_every, command_line="hopper.simulate (Python)", on_trials_done=on_trials_done,
+                         save_every=save_every, resume=resume, command_line="hopper.simulate (Python)",
+                         on_trials_done=on_trials_done,
                          on_warning=lambda text: warnings.warn(text, stacklevel=3))  # fmt: skip
     for r in results.failures:
         warnings.warn(f"trial seed {r.seed} (w/d={r.w_over_d:g}, g={r.g:g}) was not archived: {r.message}", stacklevel=2)

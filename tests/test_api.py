@@ -15,6 +15,7 @@ import hopper
 from hopper.archive import ArchiveError
 from hopper.cli.app import app
 from hopper.config import ConfigError
+from hopper.seeds import trial_seed
 
 runner = CliRunner()
 SCENE = {"n_particles": 30, "g": 0.05, "half_width": 8.0, "solver": "lagged"}
@@ -58,7 +59,7 @@ def test_import_hopper_imports_neither_warp_nor_h5py():
 def test_simulate_in_memory_gives_the_trials_hopper_sim_archives(in_memory, cli_archive):
     """Same options, same seeds: the API's trials are the command line's, bit for bit."""
     assert in_memory.path is None and len(in_memory) == 2 and not in_memory.failures
-    assert in_memory.trial_array["seed"].tolist() == [0, 1]
+    assert in_memory.trial_array["seed"].tolist() == sorted(trial_seed(0, 1.2, 0.05, k) for k in range(2))
     assert_same_trials(in_memory, hopper.open_archive(cli_archive))
     for k in range(2):
         t = in_memory.trial_array[k]
@@ -76,9 +77,9 @@ def test_simulate_appends_to_an_archive_after_its_seeds(tmp_path):
     first = hopper.simulate(w_over_d=3.0, trials=1, out=out, **SCENE)
     assert first.path == out and first.archive().n_trials == 1
     second = hopper.simulate(w_over_d=3.0, trials=1, out=out, **SCENE)
-    assert second.trial_array["seed"].tolist() == [1]
+    assert second.trial_array["seed"].tolist() == [trial_seed(0, 3.0, 0.05, 1)]
     archive = hopper.open_archive(out)
-    assert archive.trial_array["seed"].tolist() == [0, 1]
+    assert archive.trial_array["seed"].tolist() == [trial_seed(0, 3.0, 0.05, k) for k in range(2)]
     assert archive.provenance["command_line"] == "hopper.simulate (Python)"
     # a different configuration is an error, the file left alone
     before = out.read_bytes()
@@ -93,7 +94,7 @@ def test_trials_table_is_a_dataframe_with_pandas(cli_archive):
     table = archive.trials
     assert isinstance(table, pandas.DataFrame)
     assert list(table.columns) == list(hopper.api.TABLE_COLUMNS) and len(table) == 2
-    assert table["seed"].tolist() == [0, 1]
+    assert sorted(table["seed"].tolist()) == sorted(trial_seed(0, 1.2, 0.05, k) for k in range(2))
     assert table["outcome"].tolist() == [str(o) for o in archive.campaign.trials["outcome"]]
     assert table["n_out"].tolist() == archive.campaign.trials["n_out"].tolist()
 
@@ -102,7 +103,8 @@ def test_trials_table_is_a_structured_array_without_pandas(cli_archive, monkeypa
     monkeypatch.setitem(sys.modules, "pandas", None)  # `import pandas` raises ImportError
     table = hopper.open_archive(cli_archive).trials
     assert isinstance(table, np.ndarray) and table.dtype.names == hopper.api.TABLE_COLUMNS
-    assert table["seed"].tolist() == [0, 1] and table["outcome"].dtype.kind == "U"
+    assert sorted(table["seed"].tolist()) == sorted(trial_seed(0, 1.2, 0.05, k) for k in range(2))
+    assert table["outcome"].dtype.kind == "U"
 
 
 def test_fit_is_what_hopper_fit_prints(cli_archive, in_memory):

@@ -7,6 +7,7 @@ from typer.testing import CliRunner
 
 from hopper.archive import open_archive
 from hopper.cli.app import app
+from hopper.seeds import OFFSET_DERIVATION, SEED_DERIVATION, trial_seed
 
 runner = CliRunner()
 TINY = ["--particles", "30", "--g", "0.05", "--half-width", "8", "--solver", "lagged", "--workers", "1"]
@@ -21,16 +22,67 @@ def test_sim_writes_an_archive_that_info_reads_and_appends(tmp_path):
     assert "2/2 trials" in r.output
     camp = open_archive(out)
     assert camp.n_trials == 2
-    assert list(camp.trials["seed"]) == [0, 1]
+    seeds = [trial_seed(0, 0.6, 0.05, k) for k in range(3)]  # the sweep's derivation, campaign seed 0
+    assert sorted(camp.trials["seed"]) == seeds[:2]
     assert set(camp.trials["outcome"].astype(str)) <= {"clogged", "drained", "timeout"}
     assert camp.provenance["device"] == "cpu"
+    assert camp.provenance["seed_derivation"] == SEED_DERIVATION and camp.provenance["sweep_campaign_seed"] == 0
     # appending continues after the seeds already there
     r = runner.invoke(app, ["sim", *TINY, "--w-over-d", "0.6", "--trials", "1", "--out", str(out)])
     assert r.exit_code == 0, r.output
-    assert sorted(open_archive(out).trials["seed"]) == [0, 1, 2]
+    assert sorted(open_archive(out).trials["seed"]) == seeds
+    assert not (tmp_path / "c.h5.shards").exists()
     r = runner.invoke(app, ["info", str(out)])
     assert r.exit_code == 0, r.output
     assert "0.6" in r.output
+
+
+def test_sim_is_a_one_point_sweep_of_the_same_trials(tmp_path):
+    """`hopper sim --trials 2` and `hopper sweep` of its condition with 2 trials
+    archive the same trials, bit for bit; `--resume` makes --trials the total."""
+    from test_sweep import by_key
+
+    sim, sweep = tmp_path / "sim.h5", tmp_path / "sweep.h5"
+    assert runner.invoke(app, ["sim", *TINY, "-w", "2.0", "--trials", "1", "--seed", "4", "--out", str(sim)]).exit_code == 0
+    r = runner.invoke(app, ["sim", *TINY, "-w", "2.0", "--trials", "2", "--resume", "--out", str(sim)])
+    assert r.exit_code == 0 and "1 trials appended" in r.output, r.output  # k = 1 only; the campaign seed is the archive's
+    r = runner.invoke(app, ["sweep", *TINY, "-w", "2.0", "-g", "0.05", "--trials", "2", "--seed", "4", "--out", str(sweep)])
+    assert r.exit_code == 0, r.output
+    assert by_key(sim) == by_key(sweep)
+    r = runner.invoke(app, ["sim", *TINY, "-w", "2.0", "--resume", "--trials", "2", "--out", str(sim)])
+    assert r.exit_code == 0 and "0 trials appended" in r.output, r.output
+    # a sweep resumed on the sim's archive finds its trials done
+    r = runner.invoke(app, ["sweep", *TINY, "-w", "2.0", "-g", "0.05", "--trials", "2", "--seed", "4", "--out", str(sim),
+                            "--resume"], env={"COLUMNS": "400"})  # fmt: skip
+    assert r.exit_code == 0 and "2 of 2 planned trials (0 run now)" in r.output, r.output
+    # another campaign seed would start a second seed sequence in the archive
+    r = runner.invoke(app, ["sim", *TINY, "-w", "2.0", "--seed", "5", "--out", str(sim)], env={"COLUMNS": "1000"})
+    assert r.exit_code == 2 and "holds the trials of campaign seed 4; --seed 5 would start another" in r.output, r.output
+
+
+def test_an_archive_of_seed_plus_k_keeps_its_scheme_and_replays(tmp_path):
+    """An archive whose trials have seeds 0, 1 and no recorded derivation (made
+    with seed = --seed + k): `hopper verify` replays it from the stored seeds, and
+    `hopper sim` appends to it with the same scheme (the next free seed + k, any
+    --seed), recording it."""
+    from hopper.campaign import run_campaign
+    from hopper.cli.sim import build_config
+    from hopper.engine import TrialSpec
+
+    out = tmp_path / "old.h5"
+    cfg = build_config("paper", 30, 0.6, 0.05, None, "lagged", None, None, None, None, 8.0)
+    run_campaign(cfg, [TrialSpec(0.6, 0.05, k) for k in (0, 1)], archive_path=out,
+                 provenance_info={"command_line": "hopper sim --trials 2"})  # fmt: skip
+    assert all("seed_derivation" not in a for a in open_archive(out).appends)
+    r = runner.invoke(app, ["verify", str(out)])
+    assert r.exit_code == 0 and "verified: all 2 trials" in r.output, r.output
+    assert runner.invoke(app, ["sim", *TINY, "-w", "0.6", "--out", str(out)]).exit_code == 0
+    assert runner.invoke(app, ["sim", *TINY, "-w", "0.6", "--seed", "10", "--out", str(out)]).exit_code == 0
+    camp = open_archive(out)
+    assert sorted(camp.trials["seed"]) == [0, 1, 2, 10]
+    assert [camp.appends[a].get("seed_derivation") for a in camp.trials["append_index"][-2:]] == [OFFSET_DERIVATION] * 2
+    r = runner.invoke(app, ["verify", str(out), "-k", "-1"])
+    assert r.exit_code == 0, r.output
 
 
 def test_sim_refuses_an_archive_of_another_configuration(tmp_path):

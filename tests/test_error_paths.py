@@ -1,8 +1,9 @@
 """Bad paths and absurd values: one line, a non-zero exit, nothing simulated, no file.
 
 Each test drives the CLI in-process (Typer's CliRunner) and makes the work itself
-fail loudly if it is ever reached (run_campaign, the sweep's executor), so a check
-that came after the simulation would fail the test instead of only wasting time.
+fail loudly if it is ever reached (the runner's executor, which every sim and sweep
+goes through, and the engine), so a check that came after the simulation would fail
+the test instead of only wasting time.
 """
 
 from __future__ import annotations
@@ -33,15 +34,14 @@ def one_line(result, message: str, code: int = 2) -> str:
 @pytest.fixture
 def no_simulation(monkeypatch):
     """Any trial that starts fails the test."""
-    import hopper.campaign as campaign
-    import hopper.sweep as sweep
+    import hopper.engine as engine
+    import hopper.sweep.executors as executors
 
     def refuse(*args, **kwargs):
         raise AssertionError("a simulation started before the bad input was refused")
 
-    monkeypatch.setattr(campaign, "run_campaign", refuse)
-    monkeypatch.setattr(campaign, "Simulation", refuse)
-    monkeypatch.setattr(sweep, "_execute", refuse)
+    monkeypatch.setattr(executors, "execute", refuse)
+    monkeypatch.setattr(engine, "Simulation", refuse)
 
 
 @pytest.fixture
@@ -125,12 +125,12 @@ def test_an_os_error_mid_run_is_one_line(tmp_path, monkeypatch):
     it with one line naming the error and the file."""
     import errno
 
-    import hopper.campaign as campaign
+    import hopper.sweep.executors as executors
 
     def disk_full(*args, **kwargs):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(tmp_path / "x.h5.tmp"))
 
-    monkeypatch.setattr(campaign, "run_campaign", disk_full)
+    monkeypatch.setattr(executors, "execute", disk_full)
     line = one_line(runner.invoke(app, ["sim", *TINY, "--out", str(tmp_path / "x.h5")]), "No space left on device")
     assert "x.h5.tmp" in line
 
@@ -147,35 +147,60 @@ def test_sim_trials_are_bounded_like_a_sweeps(tmp_path, no_simulation):
 def test_seeds_are_taken_a_batch_at_a_time_skipping_archived_and_claimed_ones(tmp_path):
     """10 million trials cost no memory up front: the seeds come a block at a time
     as the campaign iterates, and skip the archive's seeds and those another live
-    run has claimed; a claim left by a dead run is dropped."""
+    run has claimed; a claim left by a dead run is dropped once what it left
+    (its shards) was handed to be merged."""
     import json
 
     from test_archive import CONFIG, PROVENANCE, make_result
 
-    from hopper.claims import SeedClaims, claims_folder
+    from hopper.claims import SeedClaims
+    from hopper.sweep.plan import TaskMaker, claimed_tasks
+    from hopper.sweep.shards import shard_folder
 
     path = tmp_path / "c.h5"
     rng = np.random.default_rng(0)
     append_trials(path, CONFIG, [make_result(rng, s, 0.6, 0.05) for s in (0, 2)], PROVENANCE)
-    folder = claims_folder(path)
+    folder = shard_folder(path)
     folder.mkdir()
     (folder / "deadhost-1-0.seeds").write_text(json.dumps({"w_over_d": 0.6, "g": 0.05, "seeds": [1, 3]}))
-    with SeedClaims(path, 0.6, 0.05, 0, 10_000_000) as other:
+    merged = []
+    with SeedClaims(folder, path, (0.6, 0.05), lambda k: k, 10_000_000, on_leftovers=merged.append) as other:
+        assert merged == [{other.run_id}]  # told to merge what no live run owns, before the dead claim went
         assert other.take(2) == [1, 3]  # the dead run's claim is gone
         assert not (folder / "deadhost-1-0.seeds").exists()
-        with SeedClaims(path, 0.6, 0.05, 0, 10_000_000) as mine:
-            specs = mine.specs(10_000_000, 4)
-            it = iter(specs)
-            first = [next(it).seed for _ in range(5)]
-            assert len(specs) == 10_000_000
-            assert first == [4, 5, 6, 7, 8]  # not 0, 2 (archived) nor 1, 3 (claimed by a live run)
+        with SeedClaims(folder, path, (0.6, 0.05), lambda k: k, 10_000_000) as mine:
+            tasks = claimed_tasks(TaskMaker(0, "{}", "cpu", str(folder), {}, owner=mine.run_id), mine, 4, dict)
+            first = [next(tasks).trials for _ in range(2)]
+            assert [s for trials in first for _, _, s in trials] == [4, 5, 6, 7, 8, 9, 10, 11]  # not 0, 2 (archived) nor 1, 3
             held = [json.loads(p.read_text())["seeds"] for p in folder.glob("*.seeds") if p != other._path]
             assert held == [[4, 5, 6, 7, 8, 9, 10, 11]]  # two blocks of 4, nothing more
-            mine.archived([4, 5])
-            assert other.take(1) == [12]
+            assert mine.live_runs() == {other.run_id} and other.take(1) == [12]
+            mine.archived([(0.6, 0.05, 4), (0.6, 0.05, 5)])
             assert mine.take(1) == [13]
-        assert sorted(p.name for p in folder.iterdir()) == ["lock", other._path.name]
-    assert not folder.exists()  # the last run removes the folder
+        assert sorted(p.name for p in folder.iterdir()) == ["claims.lock", other._path.name]
+    # a resume takes only k below its total, and stops when they are taken
+    with SeedClaims(folder, path, (0.6, 0.05), lambda k: 100 + k, 10, below=3) as resumed:
+        assert resumed.take(5) == [100, 101, 102] and resumed.take(5) == []
+
+
+def test_a_sim_on_an_archive_a_sweep_is_writing_is_refused(tmp_path, no_simulation):
+    """A sweep holds the archive's run lock alone; a sim waits a moment for it (a
+    sim that is leaving holds it so for an instant), then stops with one line."""
+    import fcntl
+
+    import hopper.sweep.shards as shards
+
+    out = tmp_path / "s.h5"
+    folder = shards.shard_folder(out)
+    folder.mkdir()
+    fd = os.open(folder / "sweep.lock", os.O_RDWR | os.O_CREAT)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        r = runner.invoke(app, ["sim", *TINY, "--out", str(out)])
+    finally:
+        os.close(fd)
+    one_line(r, f"a hopper sweep is writing {out}")
+    assert not out.exists()
 
 
 # -- 6: a refused sweep leaves no shard folder or lock behind -----------------------------
@@ -200,14 +225,14 @@ def test_a_refused_resume_leaves_no_shard_folder_or_lock(tmp_path, monkeypatch, 
 def test_a_sweep_stopped_before_writing_anything_removes_its_lock(tmp_path, monkeypatch):
     """Whatever stops a sweep after it took the lock, a shard folder holding nothing
     but the lock goes with it (a folder with shards stays for --resume)."""
-    import hopper.sweep as sweep_module
+    import hopper.sweep.shards as shards
     from hopper.sweep import run_sweep, shard_folder
     from test_sweep import tiny_spec
 
     def broken(*args, **kwargs):
         raise RuntimeError("stopped after taking the lock")
 
-    monkeypatch.setattr(sweep_module, "_drop_spent_checkpoints", broken)
+    monkeypatch.setattr(shards, "drop_spent_checkpoints", broken)
     out = tmp_path / "s.h5"
     with pytest.raises(RuntimeError, match="after taking the lock"):
         run_sweep(tiny_spec(out, trials=1))

@@ -39,19 +39,21 @@ def test_two_sims_on_one_archive_with_the_same_seed_lose_nothing(tmp_path):
     """Two `hopper sim` processes started together on one archive, both --seed 0:
     each takes its seeds under the archive's seed lock as its trials start, so
     both finish, every trial of both is archived once, and together they hold
-    the seeds 0 .. 7 (before: both chose 0 .. 3, and the second to finish lost
-    its trials with exit 2)."""
+    the seeds of k = 0 .. 7 (without the claims both would choose k = 0 .. 3,
+    and the second to finish would lose its trials)."""
+    from hopper.seeds import trial_seed
+
     common = [*SIM, *TINY, "-w", "0.6", "--seed", "0", "--trials", "4", "--workers", "1", "--out", "c.h5"]
     first, second = _run_together([common, [*common, "--batch", "1"]], tmp_path)  # --batch 1: the default, told apart
     for r in (first, second):
         assert r.returncode == 0, r.stdout
         assert "4 trials appended" in r.stdout and "Traceback" not in r.stdout
     c = open_archive(tmp_path / "c.h5")
-    assert sorted(c.trials["seed"].tolist()) == list(range(8))
-    runs = [a["command_line"].endswith("--batch 1") for a in c.appends]
-    assert sorted(runs) == [False] * 4 + [True] * 4  # one append per trial, four from each
+    assert sorted(c.trials["seed"].tolist()) == sorted(trial_seed(0, 0.6, 0.05, k) for k in range(8))
+    runs = [c.appends[a]["command_line"].endswith("--batch 1") for a in c.trials["append_index"].tolist()]
+    assert sorted(runs) == [False] * 4 + [True] * 4  # four trials from each
     assert runs != sorted(runs) and runs != sorted(runs, reverse=True)  # they ran at the same time
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["c.h5"]  # no claims left behind
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c.h5"]  # no shards or claims left behind
 
 
 # -- SIGKILL of a sweep at random moments, on both executors ------------------------------------
@@ -210,10 +212,10 @@ def test_a_sweep_that_fills_its_file_size_limit_keeps_everything_it_finished(tmp
 
 
 def test_a_sim_whose_disk_fills_keeps_the_trials_it_archived(tmp_path, monkeypatch):
-    """The disk fills while `hopper sim` archives its second trial (an injected
-    ENOSPC where the new file is synced): one line, exit 2, the first trial
-    intact, no temporary file and no seed claims left; the next run goes on
-    from there."""
+    """The disk fills when `hopper sim` merges its second trial into the archive
+    (an injected ENOSPC where the new file is synced, from then on): one line,
+    exit 2, the first trial archived intact, the second in its shard, no temporary
+    file and no seed claim left; the next run merges that shard and goes on."""
     import errno
 
     from typer.testing import CliRunner
@@ -222,13 +224,14 @@ def test_a_sim_whose_disk_fills_keeps_the_trials_it_archived(tmp_path, monkeypat
 
     import hopper.archive as archive
     from hopper.cli.app import app
+    from hopper.seeds import trial_seed
+    from hopper.sweep import list_shards, shard_folder
 
     out = tmp_path / "c.h5"
-    real_fsync, calls, before = archive._fsync, [], {}
+    real_fsync, before = archive._fsync, {}
 
     def filling(path):
-        calls.append(path)
-        if len(calls) == 2:
+        if path == f"{out}.tmp" and out.exists() and open_archive(out).n_trials == 1:
             before.update(by_key(out))
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), path)
         real_fsync(path)
@@ -239,13 +242,17 @@ def test_a_sim_whose_disk_fills_keeps_the_trials_it_archived(tmp_path, monkeypat
     errors = [line for line in r.output.splitlines() if line.startswith("error:")]
     assert r.exit_code == 2 and "Traceback" not in r.output, r.output
     assert len(errors) == 1 and "could not write archive" in errors[0] and "No space left on device" in errors[0]
-    assert by_key(out) == before and sorted(k[2] for k in before) == [0]
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["c.h5"]
+    seed = [trial_seed(0, 2.0, 0.05, k) for k in range(4)]
+    assert by_key(out) == before and sorted(k[2] for k in before) == seed[:1]
+    kept = sorted(s for shard in list_shards(shard_folder(out)) for _, _, s in by_key(shard))
+    assert kept in (seed[1:2], seed[1:3])  # the trial(s) whose merge failed (merges are spaced: one or two)
+    assert not list(tmp_path.rglob("*.tmp")) and not list(tmp_path.rglob("*.seeds"))
     monkeypatch.setattr(archive, "_fsync", real_fsync)
-    r = CliRunner().invoke(app, [*args[:-4], "--trials", "2", "--out", str(out)])
+    r = CliRunner().invoke(app, [*args[:-4], "--trials", "1", "--out", str(out)])
     assert r.exit_code == 0, r.output
     after = by_key(out)
-    assert sorted(k[2] for k in after) == [0, 1, 2] and all(after[k] == v for k, v in before.items())
+    assert sorted(k[2] for k in after) == seed[: len(kept) + 2] and all(after[k] == v for k, v in before.items())
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c.h5"]
 
 
 # -- damaged bytes: one clear error, never a wrong number -----------------------------------------

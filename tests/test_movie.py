@@ -46,9 +46,9 @@ def test_sim_stores_frames(with_frames):
     assert np.isfinite(positions[0]).all()
     gone = np.isnan(positions[-1]).any(axis=1)
     assert np.isnan(positions[-1][gone]).all()
-    # the radii stored with the frames are the trial's (seed 0), every particle id
+    # the radii stored with the frames are the trial's (drawn from its seed), every particle id
     cfg = c.config_of(0)
-    np.testing.assert_array_equal(c.frame_radii(0), initial_state(cfg.scene, cfg.protocol.floor_y, 0)[1])
+    np.testing.assert_array_equal(c.frame_radii(0), initial_state(cfg.scene, cfg.protocol.floor_y, int(c.trials["seed"][0]))[1])
     ids, _, radii = c.final_state(0)
     np.testing.assert_array_equal(c.frame_radii(0)[ids], radii)
 
@@ -91,7 +91,7 @@ def test_show_movie_without_frames_is_one_line(tmp_path):
 def test_show_movie_of_a_trial_without_frames_names_those_with(with_frames, tmp_path):
     path = tmp_path / "mixed.h5"
     path.write_bytes(with_frames.read_bytes())
-    r = runner.invoke(app, ["sim", *TINY, "--out", str(path)])  # trial 1 (seed 1): no frames
+    r = runner.invoke(app, ["sim", *TINY, "--out", str(path)])  # trial 1 (the next seed): no frames
     assert r.exit_code == 0, r.output
     r = runner.invoke(app, ["show", str(path), "--trial", "1", "--movie"])
     assert r.exit_code != 0
@@ -115,7 +115,7 @@ def test_sim_refuses_a_bad_save_every(tmp_path):
 
 
 def test_worker_processes_pass_save_every_through(tmp_path):
-    """The process-pool path of run_campaign (_run_batch) saves frames too."""
+    """The worker-process path of run_campaign saves frames too."""
     from hopper.cli.sim import build_config
 
     cfg = build_config("paper", 30, 3.0, 0.05, None, "lagged", None, None, None, None, 8.0)
