@@ -111,13 +111,16 @@ def compare(archived: TrialResult, replayed: TrialResult) -> list[str]:
 
 
 def _replay(config_json: str, specs: list[tuple[float, float, int]], device: str) -> list[TrialResult]:
-    """Worker entry point: run the trials (w/d, g, seed) on device, as one batch."""
+    """Worker entry point: run the trials (w/d, g, seed) on device, as one batch,
+    and complete them as the archive's were (:func:`hopper.campaign.archivable`)."""
+    from hopper.campaign import archivable
     from hopper.config import SimConfig
     from hopper.engine import Simulation, TrialSpec
     from hopper.warp_setup import init_warp
 
     init_warp()
-    return Simulation(SimConfig.from_json(config_json), [TrialSpec(*s) for s in specs], device).run()
+    config = SimConfig.from_json(config_json)
+    return archivable(Simulation(config, [TrialSpec(*s) for s in specs], device).run(), config)
 
 
 def _available(device: str) -> tuple[str | None, str]:
@@ -141,6 +144,59 @@ def _available(device: str) -> tuple[str | None, str]:
     return None, f"recorded on an unknown kind of device {device!r}"
 
 
+def _selected(campaign: Campaign, trials: Sequence[int] | None) -> list[int]:
+    """The trial indices asked for (negative ones count from the end), each once."""
+    n = campaign.n_trials
+    if trials is None:
+        return list(range(n))
+    indices = []
+    for k in trials:
+        if not -n <= k < n:
+            raise IndexError(f"trial {k} is out of range: {campaign.path} has {n} trials (0 to {n - 1})" if n else f"{campaign.path} has no trials")
+        indices.append(k % n)
+    return list(dict.fromkeys(indices))
+
+
+def _version_warnings(campaign: Campaign, indices: list[int]) -> list[str]:
+    """A warning for trials made with another Warp or hopper version (bitwise replay is not promised there)."""
+    import warp as wp
+
+    from hopper import __version__
+
+    out, warned = [], set()
+    for k in indices:
+        prov = campaign.appends[int(campaign.trials["append_index"][k])]
+        recorded = str(prov.get("warp_version", ""))
+        if recorded and recorded != wp.__version__ and "warp" not in warned:
+            warned.add("warp")
+            out.append(f"trials were made with Warp {recorded}, this is Warp {wp.__version__}: bitwise replay is only promised for the same version")
+        version = str(prov.get("package_version", ""))
+        if version and version != __version__ and "package" not in warned:
+            warned.add("package")
+            out.append(f"trials were made with hopper {version}, this is hopper {__version__}")
+    return out
+
+
+def _jobs(campaign: Campaign, by_device: dict[str, list[int]], report: VerifyReport) -> list[tuple[str, str, list[int]]]:
+    """(config JSON, device, trial indices) of each replay batch: on the CPU one
+    trial per batch, with exactly the configuration it ran with; on CUDA up to
+    4096 per batch.  Warns where the recorded device is another model."""
+    import warp as wp
+
+    t = campaign.trials
+    jobs = []
+    for device, ks in by_device.items():
+        if device == "cpu":
+            jobs += [(campaign.config_of(k).to_json(), device, [k]) for k in ks]
+        else:
+            jobs += [(campaign.config.to_json(), device, ks[i : i + 4096]) for i in range(0, len(ks), 4096)]
+        names = {str(campaign.appends[int(t["append_index"][k])].get("device_name", "")) for k in ks}
+        here = wp.get_device(device).name
+        for name in sorted(names - {"", here}):
+            report.warnings.append(f"some trials were recorded on {name!r} and are replayed on {here!r}")
+    return jobs
+
+
 def verify_archive(
     path: str | os.PathLike,
     trials: Sequence[int] | None = None,
@@ -153,43 +209,18 @@ def verify_archive(
     recorded device in batches of up to 4096.  Raises ArchiveError for a bad file
     and IndexError for an index out of range.
     """
-    import warp as wp
-
     from hopper.warp_setup import init_warp
 
     campaign = open_archive(path)
-    n = campaign.n_trials
-    if trials is None:
-        indices = list(range(n))
-    else:
-        indices = []
-        for k in trials:
-            if not -n <= k < n:
-                raise IndexError(f"trial {k} is out of range: {campaign.path} has {n} trials (0 to {n - 1})" if n else f"{campaign.path} has no trials")
-            indices.append(k % n)
-        indices = list(dict.fromkeys(indices))
+    indices = _selected(campaign, trials)
     report = VerifyReport(os.fspath(path))
     t = campaign.trials
     checks = {
         k: TrialCheck(k, float(t["w_over_d"][k]), float(t["g"][k]), int(t["seed"][k]), recorded_device(campaign, k))
         for k in indices
     }
-
     init_warp()
-    warned: set[str] = set()
-    for k in indices:
-        prov = campaign.appends[int(t["append_index"][k])]
-        recorded = str(prov.get("warp_version", ""))
-        if recorded and recorded != wp.__version__ and "warp" not in warned:
-            warned.add("warp")
-            report.warnings.append(f"trials were made with Warp {recorded}, this is Warp {wp.__version__}: bitwise replay is only promised for the same version")
-        version = str(prov.get("package_version", ""))
-        from hopper import __version__
-
-        if version and version != __version__ and "package" not in warned:
-            warned.add("package")
-            report.warnings.append(f"trials were made with hopper {version}, this is hopper {__version__}")
-
+    report.warnings.extend(_version_warnings(campaign, indices))
     by_device: dict[str, list[int]] = {}
     for k in indices:
         device, why = _available(checks[k].device)
@@ -207,16 +238,7 @@ def verify_archive(
             if on_check is not None:
                 on_check(check)
 
-    jobs = []  # (config JSON, device, trial indices)
-    for device, ks in by_device.items():
-        if device == "cpu":  # one trial per batch, with exactly the configuration it ran with
-            jobs += [(campaign.config_of(k).to_json(), device, [k]) for k in ks]
-        else:
-            jobs += [(campaign.config.to_json(), device, ks[i : i + 4096]) for i in range(0, len(ks), 4096)]
-        names = {str(campaign.appends[int(t["append_index"][k])].get("device_name", "")) for k in ks}
-        here = wp.get_device(device).name
-        for name in sorted(names - {"", here}):
-            report.warnings.append(f"some trials were recorded on {name!r} and are replayed on {here!r}")
+    jobs = _jobs(campaign, by_device, report)
     for k in indices:
         if checks[k].status == SKIPPED and on_check is not None:
             on_check(checks[k])
