@@ -218,3 +218,25 @@ def test_a_trial_settles_from_the_2017_fill_and_drains():
     cfg = replace(cfg, scene=replace(cfg.scene, n_particles=40, half_width=6.0, fill="weeks2017"))
     r = Simulation(cfg, [TrialSpec(3.0, 0.05, 1)], "cpu").run()[0]
     assert r.outcome == "drained" and r.t_settle > 0 and r.message == ""
+
+
+RATES = REFERENCE / "weeks2017_idl.json"
+
+
+@pytest.mark.slow
+def test_weeks2017_drains_at_the_2017_codes_rate():
+    """The discharge rate (90 % -> 30 % of the pile) of hopper's preset on the
+    reference's scene at w/d = 3.0 (N = 100, g = 0.05, side walls at +-6), eight
+    trials, against the 2017 code's stored rate (archive/reference/weeks2017_idl.json,
+    run unchanged under GDL): within 2 % plus three combined standard errors."""
+    from hopper.analysis.discharge import pooled_rate, window_from_exit_times
+
+    reference = json.loads(RATES.read_text())
+    ref = next(c for c in reference["conditions"] if c["w_over_d"] == 3.0)
+    cfg = preset("weeks2017")
+    cfg = replace(cfg, scene=replace(cfg.scene, n_particles=ref["n_particles"], half_width=ref["narrow"]))
+    specs = [TrialSpec(3.0, ref["g"], 9000 + k) for k in range(8)]
+    results = Simulation(cfg, specs, "cpu").run()
+    mine = pooled_rate([window_from_exit_times(r.exit_times, r.n_particles) for r in results])
+    tolerance = 0.02 * ref["rate"] + 3.0 * math.hypot(mine.se, ref["rate_se"])
+    assert abs(mine.rate - ref["rate"]) <= tolerance, (mine, ref["rate"], ref["rate_se"])

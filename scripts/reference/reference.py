@@ -347,11 +347,21 @@ def _cmd_summary(a: argparse.Namespace) -> None:
         for p in sorted(Path(d).glob("*.json")):
             r = json.loads(p.read_text())
             runs.setdefault((r["n_particles"], r["w_over_d"], r["g"], r["narrow"], r["dt"]), []).append(r)
+    from hopper.analysis.discharge import window_from_counts
+
     table = []
     for (n, w, g, narrow, dt), rs in sorted(runs.items()):
-        table.append({"n_particles": n, "w_over_d": w, "g": g, "narrow": narrow, "dt": dt, **summarise(rs)})
+        row = {"n_particles": n, "w_over_d": w, "g": g, "narrow": narrow, "dt": dt, **summarise(rs)}
+        per_trial = []
+        for r in sorted(rs, key=lambda r: r["seed"]):
+            times = np.asarray(r["frame_steps"], dtype=np.float64) * r["dt"]
+            window = window_from_counts(times - times[0], np.asarray(r["in_hopper"]), r["n_particles"]) if len(times) else None
+            per_trial.append({"seed": r["seed"], "outcome": r["outcome"], "n_left": r["n_left"],
+                              "window": list(window) if window else None})  # fmt: skip
+        row["per_trial"] = per_trial
+        table.append(row)
     for row in table:
-        print(json.dumps(row))
+        print(json.dumps({k: v for k, v in row.items() if k != "per_trial"}))
     if a.json:
         gdl, code = find_gdl(), find_code(a.code)
         doc = {
