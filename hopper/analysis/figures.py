@@ -524,21 +524,28 @@ def make_figures(analysis: Analysis, out_dir: str | Path, paper: bool = False,
     if len(n0s) > 1:
         raise AnalysisError(f"the trials mix N0 = {', '.join(map(str, n0s))} particles; "
                             "draw one N0 at a time (--particles)")
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     written, skipped = [], []
     for name, fig in build_figures(analysis, paper):
         if isinstance(fig, str):
             skipped.append(f"{name}: {fig}")
             continue
-        try:
-            for ext in formats:
-                path = out / f"{name}.{ext}"
-                fig.savefig(path)
-                written.append(path)
-        finally:
-            plt.close(fig)
+        written += save_figure(fig, out_dir, name, formats)
     return written, skipped
+
+
+def save_figure(fig: Figure, out_dir: str | Path, name: str, formats: tuple[str, ...]) -> list[Path]:
+    """Write fig as out_dir/name.EXT for each format, then close it; returns the paths."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    try:
+        for ext in formats:
+            path = out / f"{name}.{ext}"
+            fig.savefig(path)
+            paths.append(path)
+    finally:
+        plt.close(fig)
+    return paths
 
 
 def configurations_plot(analyses: list[tuple[str, Analysis]]) -> Figure | None:
@@ -584,16 +591,4 @@ def configurations_figure(analyses: list[tuple[str, Analysis]], out_dir: str | P
     """Write :func:`configurations_plot` as p_clog_by_configuration.*; returns the
     paths ([] if fewer than two configurations have a curve)."""
     fig = configurations_plot(analyses)
-    if fig is None:
-        return []
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    paths = []
-    try:
-        for ext in formats:
-            path = out / f"p_clog_by_configuration.{ext}"
-            fig.savefig(path)
-            paths.append(path)
-    finally:
-        plt.close(fig)
-    return paths
+    return [] if fig is None else save_figure(fig, out_dir, "p_clog_by_configuration", formats)
