@@ -224,18 +224,19 @@ RATES = REFERENCE / "weeks2017_idl.json"
 
 
 @pytest.mark.slow
-def test_weeks2017_drains_at_the_2017_codes_rate():
+@pytest.mark.parametrize("w_over_d", [1.5, 3.0])
+def test_weeks2017_drains_at_the_2017_codes_rate(w_over_d):
     """The discharge rate (90 % -> 30 % of the pile) of hopper's preset on the
-    reference's scene at w/d = 3.0 (N = 100, g = 0.05, side walls at +-6), eight
-    trials, against the 2017 code's stored rate (archive/reference/weeks2017_idl.json,
-    run unchanged under GDL): within 2 % plus three combined standard errors."""
+    reference's scene (N = 100, g = 0.05, side walls at +-6), eight trials, against
+    the 2017 code's stored rate (archive/reference/weeks2017_idl.json, run unchanged
+    under GDL): within 2 % plus three combined standard errors."""
     from hopper.analysis.discharge import pooled_rate, window_from_exit_times
 
     reference = json.loads(RATES.read_text())
-    ref = next(c for c in reference["conditions"] if c["w_over_d"] == 3.0)
+    ref = next(c for c in reference["conditions"] if c["w_over_d"] == w_over_d)
     cfg = preset("weeks2017")
     cfg = replace(cfg, scene=replace(cfg.scene, n_particles=ref["n_particles"], half_width=ref["narrow"]))
-    specs = [TrialSpec(3.0, ref["g"], 9000 + k) for k in range(8)]
+    specs = [TrialSpec(w_over_d, ref["g"], 9000 + k) for k in range(8)]
     results = Simulation(cfg, specs, "cpu").run()
     mine = pooled_rate([window_from_exit_times(r.exit_times, r.n_particles) for r in results])
     tolerance = 0.02 * ref["rate"] + 3.0 * math.hypot(mine.se, ref["rate_se"])
