@@ -34,14 +34,13 @@ from hopper.kernels.integrate import (
     LAST_STAGE_LAUNCH_BOUNDS,
     SETTLING,
     STABILITY_BOUNDARY,
-    STATUS_NAMES,
     TABLEAUX,
     UNSTABLE,
     integrate_kernels,
 )
 from hopper.kernels.neighbors import neighbor_kernels
 from hopper.kernels.solve import REDUCE_TILE, STAGE_LAUNCH_BOUNDS, launch_block_dim, solve_kernels
-from hopper.outcomes import TrialResult
+from hopper.outcomes import STATUS_NAMES, TrialResult
 from hopper.arch import find_arch
 from hopper.scene import HopperGeometry, initial_state
 

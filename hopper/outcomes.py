@@ -2,18 +2,36 @@
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass, field
 
 import numpy as np
+
+
+class Status(enum.IntEnum):
+    """A trial's state, as the kernels keep it in ``trial_status`` (kernels/step_end.py
+    update_trial): settling, then flowing, then one of the outcomes."""
+
+    SETTLING = 0
+    FLOWING = 1
+    CLOGGED = 2
+    DRAINED = 3
+    TIMEOUT = 4
+    UNSTABLE = 5
+
 
 CLOGGED = "clogged"
 DRAINED = "drained"
 TIMEOUT = "timeout"
 UNSTABLE = "unstable"
-OUTCOMES = (CLOGGED, DRAINED, TIMEOUT, UNSTABLE)
+STATUS_NAMES = {Status.CLOGGED: CLOGGED, Status.DRAINED: DRAINED, Status.TIMEOUT: TIMEOUT, Status.UNSTABLE: UNSTABLE}
+"""The outcome of each final Status."""
+OUTCOMES = tuple(STATUS_NAMES.values())
 """Physical outcomes are clogged, drained and timeout; unstable is an error and is
 never archived as a trial."""
-OUTCOME_CODES = {name: code for code, name in enumerate(OUTCOMES)}
+OUTCOME_CODES = {name: int(status) - Status.CLOGGED for status, name in STATUS_NAMES.items()}
+"""The archive's outcome column: the final Status less CLOGGED (clogged 0, drained 1,
+timeout 2, unstable 3)."""
 
 
 @dataclass

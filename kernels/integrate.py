@@ -16,6 +16,7 @@ import warp as wp
 # Forward-only kernels: no adjoints compiled (half the build time).
 wp.set_module_options({"enable_backward": False})
 
+from hopper.outcomes import Status
 from hopper.kernels.forces import PAIRS_LISTED, force_functions
 from hopper.kernels.solve import REDUCE_TILE, solve_kernels
 
@@ -27,14 +28,8 @@ so a 1024 x 800 launch is 6.93 waves (7) instead of 9 at (256, 3)'s 80 registers
 (measured gain: BENCHMARKS.md, "Optimisations tried").  Speed only, never the
 arithmetic."""
 
-# Trial status codes (trial_status array).
-SETTLING = 0
-FLOWING = 1
-CLOGGED = 2
-DRAINED = 3
-TIMEOUT = 4
-UNSTABLE = 5
-STATUS_NAMES = {CLOGGED: "clogged", DRAINED: "drained", TIMEOUT: "timeout", UNSTABLE: "unstable"}
+# Trial status codes (trial_status array), as plain ints for the kernels.
+SETTLING, FLOWING, CLOGGED, DRAINED, TIMEOUT, UNSTABLE = (int(s) for s in Status)
 
 BLOW_UP = 1
 """trial_unstable code: a non-finite value, or a step longer than min(R/2, skin/2)."""
