@@ -19,7 +19,7 @@ import platform
 import subprocess
 import sys
 import tempfile
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable, Collection, Sequence
 
@@ -27,7 +27,7 @@ import numpy as np
 
 import hopper
 from hopper.config import SimConfig
-from hopper.outcomes import TrialResult
+from hopper.outcomes import CLOGGED, TrialResult
 
 
 def archivable(results: Sequence[TrialResult], config: SimConfig) -> list[TrialResult]:
@@ -39,8 +39,20 @@ def archivable(results: Sequence[TrialResult], config: SimConfig) -> list[TrialR
     config: the launch's base configuration; each result carries its own
     condition (``config.with_condition(r.w_over_d, r.g)`` is the one it ran with).
     Unstable results pass too (they are reported, never archived).
+
+    A clogged trial gets its clogging arch (:func:`hopper.arch.find_arch` on its
+    final state), which the engine does not look for.
     """
-    return list(results)
+    from hopper.arch import find_arch
+    from hopper.scene import HopperGeometry
+
+    out = []
+    for r in results:
+        if r.outcome == CLOGGED and len(r.arch_ids) == 0:
+            scene = config.with_condition(w_over_d=r.w_over_d).scene
+            r = replace(r, arch_ids=find_arch(r.final_positions, r.final_radii, r.final_ids, HopperGeometry.from_scene(scene)))
+        out.append(r)
+    return out
 
 
 @dataclass

@@ -41,8 +41,7 @@ from hopper.kernels.integrate import (
 from hopper.kernels.neighbors import neighbor_kernels
 from hopper.kernels.solve import REDUCE_TILE, STAGE_LAUNCH_BOUNDS, launch_block_dim, solve_kernels
 from hopper.outcomes import STATUS_NAMES, TrialResult
-from hopper.arch import find_arch
-from hopper.scene import HopperGeometry, initial_state
+from hopper.scene import initial_state
 
 wp.config.log_level = wp.LOG_WARNING  # no banner or module-load lines on the CLI
 
@@ -923,10 +922,6 @@ class Simulation:
             elif cg_fail[k]:
                 message = f"conjugate gradients hit max_cg_iter in {int(cg_fail[k])} stages"
             positions, radii = x[k, keep].copy(), self.initial_radii[self._origin[k], keep].copy()
-            arch = np.zeros(0, dtype=np.int32)
-            if outcome == "clogged":
-                scene = self.config.with_condition(w_over_d=spec.w_over_d).scene
-                arch = find_arch(positions, radii, keep, HopperGeometry.from_scene(scene))
             out.append(
                 TrialResult(
                     seed=spec.seed,
@@ -946,7 +941,6 @@ class Simulation:
                     final_ids=keep,
                     final_positions=positions,
                     final_radii=radii,
-                    arch_ids=arch,
                     message=message,
                     frames=np.array(self._frames[self._origin[k]], dtype=np.float32).reshape(-1, N, 2),
                     frame_steps=np.array(self._frame_steps[self._origin[k]], dtype=np.int64),

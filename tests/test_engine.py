@@ -98,11 +98,13 @@ def test_bad_configuration_is_one_clear_error(small):
 
 
 @pytest.mark.slow
-def test_clogged_trials_carry_a_valid_arch(small):
+def test_clogged_trials_carry_a_valid_arch_once_archivable(small):
+    """The engine leaves the arch to the campaign layer (hopper.campaign.archivable)."""
     from hopper.arch import arch_problems
+    from hopper.campaign import archivable
     from hopper.scene import HopperGeometry
 
-    results = run(small, [TrialSpec(0.6, G, 2), TrialSpec(1.2, G, 4), TrialSpec(1.4, 0.02, 6)])
+    results = archivable(run(small, [TrialSpec(0.6, G, 2), TrialSpec(1.2, G, 4), TrialSpec(1.4, 0.02, 6)]), small)
     clogged = [r for r in results if r.outcome == "clogged"]
     assert clogged
     for r in clogged:
