@@ -277,7 +277,7 @@ def trials_(
     repeat: int = typer.Option(1, "--repeat", help="Repeat the w/d list this many times (e.g. 1024 trials of one w/d)."),
     g: float = typer.Option(1e-2, "--g", "-g", help="Gravity g/F0."),
     max_steps: Optional[int] = typer.Option(None, "--max-steps", help="Stop the batch after this many steps [at the trials' end]."),
-    chunk_reach: Optional[float] = typer.Option(None, "--chunk-reach", help="hopper.engine.CHUNK_REACH for this run [0.3]."),
+    chunk_reach: Optional[float] = typer.Option(None, "--chunk-reach", help="Tuning.chunk_reach for this run [0.3]."),
     out: Path = typer.Option(Path("bench"), "--out", "-o", help="Folder for bench_trials.json."),
 ) -> None:
     """Real trials of the paper's scene (lagged RK4, from their initial state): the

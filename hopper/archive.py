@@ -36,14 +36,14 @@ import math
 import os
 import re
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 import h5py
 import numpy as np
 
 from hopper import __version__
-from hopper.config import Numerics, Physics, Protocol, Scene, SimConfig
+from hopper.config import TUNING_SECTION, Numerics, Physics, Protocol, Scene, SimConfig, Tuning
 from hopper.outcomes import CLOGGED, DRAINED, TIMEOUT, UNSTABLE, TrialResult
 from hopper.scene import initial_state
 from hopper.seeds import SeedCoverage, leading_mask, seed_coverage
@@ -441,6 +441,9 @@ def open_archive(path: str | os.PathLike) -> Campaign:
 #: The configuration fields that ``across_numerics`` lets differ between archives
 #: analysed together: how the equations are integrated, not what they are.
 NUMERICS_PREFIX = "numerics."
+#: The configuration fields that never change a result (:class:`hopper.config.Tuning`):
+#: archives compare and append across them.
+TUNING_PREFIX = TUNING_SECTION + "."
 
 
 def load_trials(
@@ -642,7 +645,7 @@ def _config_from_json(text: str, lenient: bool) -> SimConfig:
     if not isinstance(d, dict):
         raise ValueError("config_json is not a JSON object")
     if lenient:
-        sections = {"scene": Scene, "physics": Physics, "numerics": Numerics, "protocol": Protocol}
+        sections = {"scene": Scene, "physics": Physics, "numerics": Numerics, "protocol": Protocol, TUNING_SECTION: Tuning}
         trimmed = {"preset": d["preset"]} if "preset" in d else {}
         for key, klass in sections.items():
             if isinstance(d.get(key), dict):
@@ -653,6 +656,12 @@ def _config_from_json(text: str, lenient: bool) -> SimConfig:
 
 
 # -- writing ------------------------------------------------------------------
+
+
+def tuning_provenance(config: SimConfig) -> dict[str, str]:
+    """What an append records of the configuration's Tuning: how fast its trials
+    ran, never what they are (appends of other tunings share one archive)."""
+    return {"tuning": json.dumps(asdict(config.tuning), sort_keys=True)}
 
 
 def append_trials(
@@ -719,7 +728,7 @@ def append_trials(
             # at every later clean-up, and then crashed the process).
             image = io.BytesIO()
             with h5py.File(image, "w", libver=_LIBVER) as f:
-                extra: dict[str, Any] = {}
+                extra: dict[str, Any] = tuning_provenance(config)
                 if not exists:
                     _create_layout(f, config, provenance)
                 else:
@@ -1082,15 +1091,15 @@ def _describe_key(key: tuple[float, float, int]) -> str:
 
 
 def _config_difference(stored: SimConfig, given: SimConfig, ignore: tuple[str, ...] = ()) -> str:
-    """'' if the configurations agree apart from the condition (w/d, g) and the
-    fields starting with a prefix in ignore, else the first differing fields, e.g.
+    """'' if the configurations agree apart from the condition (w/d, g), the
+    tuning (speed only) and the fields starting with a prefix in ignore, else the first differing fields, e.g.
     'numerics.dt: 0.1 in the archive, 0.05 given'."""
     a = _flatten(stored.to_dict(), keep_none=True)
     b = _flatten(given.to_dict(), keep_none=True)
     diffs = [
         f"{k}: {a.get(k)!r} in the archive, {b.get(k)!r} given"
         for k in sorted(set(a) | set(b))
-        if k not in ("scene.w_over_d", "physics.g") and not k.startswith(ignore) and a.get(k) != b.get(k)
+        if k not in ("scene.w_over_d", "physics.g") and not k.startswith((*ignore, TUNING_PREFIX)) and a.get(k) != b.get(k)
     ]
     if len(diffs) > 3:
         diffs = [*diffs[:3], f"and {len(diffs) - 3} more"]

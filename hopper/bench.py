@@ -149,11 +149,12 @@ def rebuild_parts(sim, repeats: int = 20) -> dict:
     build (sort and cell ranges), the lists' build, and reading the longest list back."""
     import warp as wp
 
+    nl, st = sim.neighbors, sim.state
     parts = {
-        "lift_points": sim.lift_points,
-        "grid_build": lambda: sim.grid.build(sim.points, sim.cell),
-        "build_lists": sim.build_lists,
-        "read_back": lambda: int(sim.overflow.numpy()[0]),
+        "lift_points": lambda: nl.lift_points(st),
+        "grid_build": lambda: nl.grid.build(nl.points, nl.cell),
+        "build_lists": lambda: nl.build_lists(st),
+        "read_back": lambda: int(nl.overflow.numpy()[0]),
     }
     times: dict = {name: [] for name in parts}
     with wp.ScopedDevice(sim.device):
@@ -167,16 +168,9 @@ def rebuild_parts(sim, repeats: int = 20) -> dict:
     return {name: float(np.median(v)) for name, v in times.items()}
 
 
-def _with_chunk_reach(reach: float, fn):
-    """fn() with hopper.engine.CHUNK_REACH set to reach (results never depend on it, only speed)."""
-    import hopper.engine as engine
-
-    saved = engine.CHUNK_REACH
-    engine.CHUNK_REACH = reach
-    try:
-        return fn()
-    finally:
-        engine.CHUNK_REACH = saved
+def with_chunk_reach(cfg: SimConfig, reach: float) -> SimConfig:
+    """cfg at Tuning.chunk_reach = reach (results never depend on it, only speed)."""
+    return replace(cfg, tuning=replace(cfg.tuning, chunk_reach=reach))
 
 
 def real_trials(
@@ -189,13 +183,12 @@ def real_trials(
     roll-backs and launched steps, which depend only on the trajectories (not on
     the device), and the batch's particle-steps per second over max(steps).
     max_steps: stop the batch there (trials still running report "running"): on a
-    GPU, the rate of a campaign's opening stretch.  chunk_reach: hopper.engine.
-    CHUNK_REACH for this run (None: the default)."""
-    import hopper.engine as engine
-
+    GPU, the rate of a campaign's opening stretch.  chunk_reach: Tuning.chunk_reach
+    for this run (None: the default)."""
     base = preset("paper")
     cfg = replace(base, scene=replace(base.scene, n_particles=n_particles), numerics=replace(base.numerics, solver="lagged"))
-    reach = engine.CHUNK_REACH if chunk_reach is None else chunk_reach
+    reach = cfg.tuning.chunk_reach if chunk_reach is None else chunk_reach
+    cfg = with_chunk_reach(cfg, reach)
 
     def measure() -> dict:
         sim = Simulation(cfg, [TrialSpec(w, g, seed + k) for k, w in enumerate(w_over_d)], device)
@@ -224,7 +217,7 @@ def real_trials(
                         "particle_steps_per_s": len(w_over_d) * n_particles * max(steps) / wall,
                         "outcomes": [r.outcome for r in results], "steps": steps}  # fmt: skip
 
-    return _with_chunk_reach(reach, measure)
+    return measure()
 
 
 def _timed_point(args) -> dict:
@@ -614,7 +607,7 @@ class DeviceSuite:
         """Where a lagged RK4 step's time goes besides the kernels: the list rebuild
         of each chunk, the graph replay alone, and run() with its chunks (rebuild,
         snapshot, host checks), for two Verlet skins and two chunk reaches
-        (hopper.engine.CHUNK_REACH).  Results depend on neither: sums run over
+        (Tuning.chunk_reach).  Results depend on neither: sums run over
         sorted lists, extra entries add exact zeros, and a stale chunk is redone."""
         import warp as wp
 
@@ -624,8 +617,8 @@ class DeviceSuite:
         out = {}
         for skin, reach in ((0.5, 0.2), (0.5, 0.4), (1.0, 0.2), (1.0, 0.4)):
 
-            def measure(skin=skin):
-                cfg = replace(base, numerics=replace(base.numerics, solver="lagged", skin=skin))
+            def measure(skin=skin, reach=reach):
+                cfg = with_chunk_reach(replace(base, numerics=replace(base.numerics, solver="lagged", skin=skin)), reach)
                 sim = dense_batch(cfg, self.device, z.profile_particles, z.profile_trials)
                 sim.run(max_steps=40)
                 with wp.ScopedDevice(self.device):
@@ -658,11 +651,11 @@ class DeviceSuite:
                 return {
                     "rebuild_ms": 1e3 * rebuild, "graph_step_ms": 1e3 * graph_step, "run_step_ms": 1e3 * run_step,
                     f"chunks_in_{z.chunk_profile_steps}_steps": calls["rebuild"], "rolled_back": calls["restore"],
-                    "mean_list_length": float(sim.nbr_count.numpy().mean()),
+                    "mean_list_length": float(sim.neighbors.nbr_count.numpy().mean()),
                     "graph_particle_steps_per_s": P / graph_step, "run_particle_steps_per_s": P / run_step,
                 }  # fmt: skip
 
-            out[f"skin {skin} reach {reach}"] = _with_chunk_reach(reach, measure)
+            out[f"skin {skin} reach {reach}"] = measure()
         return out
 
     def loop_profile(self) -> dict:
@@ -673,8 +666,8 @@ class DeviceSuite:
         cfg = replace(base, numerics=replace(base.numerics, solver="lagged"))
         out = {}
         for reach in (0.2, 0.3, 0.4):
-            run = lambda: loop_profile(cfg, self.device, z.profile_particles, z.profile_trials, z.loop_profile_steps)  # noqa: E731
-            out[f"reach {reach}"] = _with_chunk_reach(reach, run)
+            out[f"reach {reach}"] = loop_profile(with_chunk_reach(cfg, reach), self.device, z.profile_particles,
+                                                 z.profile_trials, z.loop_profile_steps)  # fmt: skip
         return out
 
     def bench_implicit_and_float32(self) -> list[dict]:

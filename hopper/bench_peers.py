@@ -21,7 +21,7 @@ particles), and the contact law is where the time goes.
 
 The engines:
 - hopper: the `lagged` solver with its Euler, Heun and RK4 integrators (Warp, CPU,
-  one thread), through the engine's real loop (hopper/engine.py Simulation.run).
+  one thread), through the engine's real loop (hopper/engine/loop.py).
 - jax-md: `energy.soft_sphere_neighbor_list` with alpha = 2, sigma_i = 2 R_i and
   epsilon_i = 2 F0 R_i (combined as (p_i + p_j)/2: sigma_ij = R_i + R_j,
   epsilon_ij = F0 sigma_ij, so -dU/dr = F0 (1 - r/sigma_ij)), gravity as the energy
@@ -144,7 +144,7 @@ def reference_forces(pile: Pile, positions: np.ndarray | None = None) -> np.ndar
 
 
 class HopperEngine:
-    """hopper's engine (hopper/engine.py) on one trial of the pile."""
+    """hopper's engine (hopper/engine/) on one trial of the pile."""
 
     name = "hopper"
     methods = ("euler", "heun", "rk4")

@@ -153,6 +153,42 @@ class Protocol:
 
 
 @dataclass(frozen=True)
+class Tuning:
+    """How fast the engine runs, never what it computes: every value gives the same
+    trials to the last bit (tests/test_engine.py), so archives compare and append
+    across them (hopper/archive.py ignores this section) and record them in each
+    append's provenance."""
+
+    chunk_reach: float = 0.3
+    """A chunk of steps between neighbour-list rebuilds is sized so that the fastest
+    particle of the last chunk would cover this fraction of the skin in it: a list
+    goes stale at skin/2, and a stale chunk is rolled back and redone 4x shorter.
+    Fewer rebuilds against more roll-backs; 0.3 is the fastest value measured on an
+    H100 with a margin below the roll-back cliff (BENCHMARKS.md, "Optimisations
+    tried"; `hopper bench trials` counts rebuilds and roll-backs in real trials)."""
+    max_chunk_steps: int = 400
+    """Most steps between two neighbour-list rebuilds."""
+    alternate_sweeps: bool = True
+    """Whether the lagged solver's RK stages walk the particles in alternating
+    directions (stage s of a step from the last particle when s is odd): a stage
+    then begins with the particles whose data the stage before touched last, which
+    may still sit in the GPU's L2 cache (a stage streams ~150 MB at 1024 x 800, the
+    L2 holds 50 MB).  Each particle's arithmetic is the same either way; only the
+    order in which threads take particles changes (measured gain: BENCHMARKS.md,
+    "Optimisations tried")."""
+    compact_fraction: float = 0.25
+    """When no more than this fraction of a batch's trials still run (and at least
+    compact_min_trials slots would be freed), the batch is compacted to its running
+    trials (Simulation.compact): a launch then spans only them, and the ended
+    trials' slots stop costing threads.  0 turns it off."""
+    compact_min_trials: int = 8
+
+
+TUNING_SECTION = "tuning"
+"""The section of SimConfig that no result depends on."""
+
+
+@dataclass(frozen=True)
 class SimConfig:
     """Everything that determines a trial, apart from its seed."""
 
@@ -161,6 +197,8 @@ class SimConfig:
     numerics: Numerics = field(default_factory=Numerics)
     protocol: Protocol = field(default_factory=Protocol)
     preset: str = "paper"
+    tuning: Tuning = field(default_factory=Tuning)
+    """Speed only; archives made before it existed lack it and load with the defaults."""
 
     # -- (de)serialisation ------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
@@ -184,6 +222,7 @@ class SimConfig:
             numerics=build(Numerics, d.get("numerics", {})),
             protocol=build(Protocol, d.get("protocol", {})),
             preset=d.get("preset", "paper"),
+            tuning=build(Tuning, d.get("tuning", {})),
         )
 
     @classmethod
@@ -258,7 +297,7 @@ _TYPE_CHECKS = {
 def _check_types(cfg: SimConfig) -> None:
     """Every field has its declared type (so that a wrong type is a ConfigError,
     not a TypeError or a silently truthy string)."""
-    for section in ("scene", "physics", "numerics", "protocol"):
+    for section in ("scene", "physics", "numerics", "protocol", TUNING_SECTION):
         obj = getattr(cfg, section)
         for f in fields(obj):
             check = _TYPE_CHECKS.get(str(f.type))
@@ -351,6 +390,18 @@ def validate(cfg: SimConfig) -> SimConfig:
         raise ConfigError(f"removal_y must be a finite height below the exit (negative), got {pr.removal_y!r}")
     if not (0.0 < pr.floor_y < 5.0):
         raise ConfigError(f"floor_y must lie in (0, 5), got {pr.floor_y!r}")
+    _validate_tuning(cfg.tuning)
     if cfg.preset not in PRESETS:
         raise ConfigError(f"unknown preset {cfg.preset!r}; choose one of: {', '.join(PRESETS)}")
     return cfg
+
+
+def _validate_tuning(t: Tuning) -> None:
+    if not (math.isfinite(t.chunk_reach) and 0 < t.chunk_reach <= 2):
+        raise ConfigError(f"tuning.chunk_reach must lie in (0, 2], got {t.chunk_reach!r}")
+    if t.max_chunk_steps < 1:
+        raise ConfigError(f"tuning.max_chunk_steps must be a positive integer, got {t.max_chunk_steps!r}")
+    if not (0.0 <= t.compact_fraction <= 1.0):
+        raise ConfigError(f"tuning.compact_fraction must lie in [0, 1], got {t.compact_fraction!r}")
+    if t.compact_min_trials < 1:
+        raise ConfigError(f"tuning.compact_min_trials must be a positive integer, got {t.compact_min_trials!r}")

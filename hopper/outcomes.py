@@ -9,7 +9,7 @@ import numpy as np
 
 
 class Status(enum.IntEnum):
-    """A trial's state, as the kernels keep it in ``trial_status`` (kernels/step_end.py
+    """A trial's state, as the kernels keep it in ``trial_status`` (kernels/trial_state.py
     update_trial): settling, then flowing, then one of the outcomes."""
 
     SETTLING = 0

@@ -278,7 +278,7 @@ def integrate_kernels(scalar):
         trial_floor: wp.array(dtype=wp.int32),  # (T,)
         ksum: wp.array(dtype=vec2),  # in: sum of b_s k_s over the earlier stages, (P,)
         b_stage: scalar,
-        reverse: int,  # 1: thread k takes particle P - 1 - k (hopper/engine.py ALTERNATE_SWEEPS)
+        reverse: int,  # 1: thread k takes particle P - 1 - k (hopper/config.py Tuning.alternate_sweeps)
         e: StepEnd,  # e.x: in, positions at the start of the step; out, the committed ones
     ):
         """The lagged solver's last RK stage and finalize_step in one pass: the
@@ -332,7 +332,7 @@ def integrate_kernels(scalar):
     def next_check(timer: wp.array(dtype=wp.float64), t: int, fallen: wp.float64, every: wp.float64) -> int:
         """1 if the coming step makes the tests: the distance fallen since the last
         test, grown by the coming step's g dt, passes `every` (the 2017 code's frame
-        timer, in its arithmetic: hopper/engine.py first_check)."""
+        timer, in its arithmetic: hopper/engine/state.py first_check)."""
         left = timer[t] + fallen
         due = 0
         if left > every:

@@ -237,7 +237,7 @@ def solve_kernels(scalar):
         b_stage: scalar,
         first: int,
         last: int,
-        reverse: int,  # 1: thread k takes particle P - 1 - k (hopper/engine.py ALTERNATE_SWEEPS)
+        reverse: int,  # 1: thread k takes particle P - 1 - k (hopper/config.py Tuning.alternate_sweeps)
         v_out: wp.array(dtype=vec2),  # out: this stage's velocities, (P,)
         ksum: wp.array(dtype=vec2),  # in/out: sum_s b_s k_s, (P,)
         x_out: wp.array(dtype=vec2),  # out: next stage's positions, (P,)

@@ -29,6 +29,7 @@ from hopper.archive import (
     group_by_configuration,
     load_trials,
     open_archive,
+    tuning_provenance,
 )
 from hopper.config import Numerics, Scene, SimConfig
 from hopper.outcomes import CLOGGED, DRAINED, TIMEOUT, UNSTABLE, TrialResult
@@ -100,7 +101,7 @@ def test_round_trip_every_column_and_ragged_array(path):
     assert c.schema_version == SCHEMA_VERSION
     assert c.config == CONFIG
     assert c.provenance == PROVENANCE
-    assert c.appends == [{**PROVENANCE, "n_trials": len(results)}]
+    assert c.appends == [{**PROVENANCE, "n_trials": len(results), **tuning_provenance(CONFIG)}]
     assert c.creator == {"name": "hopper", "version": "0.1.0"}
     assert c.n_trials == len(results)
     assert set(c.trials) == set(TRIAL_COLUMNS) | set(INDEX_COLUMNS) | set(FRAME_COLUMNS) | set(TRAJECTORY_COLUMNS)
@@ -478,7 +479,7 @@ def test_appending_to_a_schema_1_1_file_upgrades_it_and_keeps_its_frames(tmp_pat
     append_trials(path, config, [new], PROVENANCE)
     c = open_archive(path)
     assert c.schema_version == (1, 2)
-    assert c.appends[-1] == {**PROVENANCE, "n_trials": 1, "schema_upgrade": "1.1 -> 1.2"}
+    assert c.appends[-1] == {**PROVENANCE, "n_trials": 1, "schema_upgrade": "1.1 -> 1.2", **tuning_provenance(config)}
     assert c.trials["n_frames"].tolist() == [4, 0, 2, 3]
     assert c.trials["trajectory_frames"].tolist() == [0, 0, 0, 3]
     for k, r in enumerate([*old, new]):
@@ -552,8 +553,8 @@ def test_appending_to_a_schema_1_0_file_upgrades_it(path):
     append_trials(path, CONFIG, later, PROVENANCE)
     c = open_archive(path)
     assert c.schema_version == (1, 2)
-    assert c.appends[0] == {**PROVENANCE, "n_trials": 3}
-    assert c.appends[1] == {**PROVENANCE, "n_trials": 2, "schema_upgrade": "1.0 -> 1.2"}
+    assert c.appends[0] == {**PROVENANCE, "n_trials": 3, **tuning_provenance(CONFIG)}
+    assert c.appends[1] == {**PROVENANCE, "n_trials": 2, "schema_upgrade": "1.0 -> 1.2", **tuning_provenance(CONFIG)}
     assert c.trials["n_frames"].tolist() == [0, 0, 0, 5, 0]
     for k, r in enumerate([*results[:3], *later]):
         assert_same_result(c.result(k), r)

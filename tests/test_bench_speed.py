@@ -40,10 +40,10 @@ def test_rebuild_parts_time_the_rebuild_that_the_run_does(lagged):
 
     sim = dense_batch(lagged, "cpu", 60, 2)
     sim.rebuild_lists()
-    before = sim.nbr.numpy().copy(), sim.nbr_count.numpy().copy()
+    before = sim.neighbors.nbr.numpy().copy(), sim.neighbors.nbr_count.numpy().copy()
     parts = rebuild_parts(sim, repeats=3)
     assert set(parts) == {"lift_points", "grid_build", "build_lists", "read_back"}
     assert all(v > 0 for v in parts.values())
-    np.testing.assert_array_equal(sim.nbr_count.numpy(), before[1])
-    np.testing.assert_array_equal(sim.nbr.numpy(), before[0])
+    np.testing.assert_array_equal(sim.neighbors.nbr_count.numpy(), before[1])
+    np.testing.assert_array_equal(sim.neighbors.nbr.numpy(), before[0])
     assert before[1].sum() > 0

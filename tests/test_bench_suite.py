@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-import hopper.engine as engine
 from hopper.bench import NEEDS_CUDA, SUITE_SECTIONS, DeviceSuite, SuiteSizes
 from hopper.cli.app import app
 
@@ -19,10 +18,8 @@ TINY = SuiteSizes.tiny()
 @pytest.fixture(scope="module")
 def report(tmp_path_factory):
     out = tmp_path_factory.mktemp("suite") / "suite.json"
-    reach = engine.CHUNK_REACH
     result = CliRunner().invoke(app, ["bench", "suite", "--device", "cpu", "--size", "tiny", "--out", str(out)])
     assert result.exit_code == 0, result.output
-    assert engine.CHUNK_REACH == reach  # the profiles' reaches are put back
     return out, json.loads(out.read_text())
 
 
@@ -127,7 +124,6 @@ def test_real_trials_count_rebuilds_and_do_not_depend_on_the_chunk_reach():
     step of the batch or a redone one."""
     from hopper.bench import real_trials
 
-    reach = engine.CHUNK_REACH
     near = real_trials(16, [1.4, 2.4], g=0.05, max_steps=600, chunk_reach=0.1)
     far = real_trials(16, [1.4, 2.4], g=0.05, max_steps=600, chunk_reach=0.6)
     assert (near["outcomes"], near["steps"]) == (far["outcomes"], far["steps"])
@@ -137,7 +133,7 @@ def test_real_trials_count_rebuilds_and_do_not_depend_on_the_chunk_reach():
         if row["rollbacks"] == 0:
             assert row["launched_steps"] == 600
         assert row["rebuilds"] >= row["rollbacks"] + 1
-    assert engine.CHUNK_REACH == reach and near["reach"] == 0.1
+    assert near["reach"] == 0.1
 
 
 def test_cli_trials_writes_its_row_and_refuses_bad_input(tmp_path):

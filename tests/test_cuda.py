@@ -1,5 +1,7 @@
 """CUDA against the CPU, and batch invariance on CUDA (skipped without a GPU)."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -39,14 +41,13 @@ def test_cuda_trial_repeats_and_is_batch_invariant(solver):
 
 
 def test_cuda_alternating_sweeps_give_the_same_trials_bit_for_bit():
-    """ALTERNATE_SWEEPS changes only which thread takes which particle: on CUDA too
+    """Tuning.alternate_sweeps changes only which thread takes which particle: on CUDA too
     the same kernel code runs per particle, so the same trials to the last bit."""
     cfg = config(40, solver="lagged", half_width=8.0)
     specs = [TrialSpec(3.0, 0.05, 1), TrialSpec(0.6, 0.05, 2), TrialSpec(1.5, 0.05, 7)]
     out = {}
     for alternate in (False, True):
-        sim = Simulation(cfg, specs, "cuda")
-        sim.alternate_sweeps = alternate
+        sim = Simulation(replace(cfg, tuning=replace(cfg.tuning, alternate_sweeps=alternate)), specs, "cuda")
         out[alternate] = sim.run()
     for a, b in zip(out[True], out[False]):
         assert (a.outcome, a.steps, a.n_exited) == (b.outcome, b.steps, b.n_exited)

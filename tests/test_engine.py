@@ -16,6 +16,10 @@ def run(cfg, specs):
     return Simulation(cfg, specs, "cpu").run()
 
 
+def tuned(cfg, **tuning):
+    return replace(cfg, tuning=replace(cfg.tuning, **tuning))
+
+
 @pytest.fixture(scope="module")
 def small():
     return config(40, solver="lagged", half_width=8.0)
@@ -147,15 +151,14 @@ def test_trials_are_handed_over_as_they_end(small):
 
 @pytest.mark.parametrize("integrator", [pytest.param("rk4", marks=pytest.mark.slow), "heun"])
 def test_alternating_sweeps_give_the_same_trials_bit_for_bit(integrator):
-    """ALTERNATE_SWEEPS only changes which thread takes which particle in every
+    """Tuning.alternate_sweeps only changes which thread takes which particle in every
     second lagged stage: the same trials to the last bit.  And the stage does walk
     from the last particle: launched one thread short, it leaves particle 0 unwritten."""
     cfg = config(40, solver="lagged", integrator=integrator, half_width=8.0)
     specs = [TrialSpec(3.0, G, 1), TrialSpec(0.6, G, 2), TrialSpec(1.5, G, 7)]
     results = {}
     for alternate in (False, True):
-        sim = Simulation(cfg, specs, "cpu")
-        sim.alternate_sweeps = alternate
+        sim = Simulation(tuned(cfg, alternate_sweeps=alternate), specs, "cpu")
         results[alternate] = sim.run()
     assert {r.outcome for r in results[True]} >= {"drained", "clogged"}
     for a, b in zip(results[True], results[False]):
@@ -167,36 +170,32 @@ def test_alternating_sweeps_give_the_same_trials_bit_for_bit(integrator):
 
     from hopper.kernels.solve import launch_block_dim, STAGE_LAUNCH_BOUNDS
 
-    sim = Simulation(cfg, specs[:1], "cpu")
-    sim.alternate_sweeps = True
-    st = sim.state
+    sim = Simulation(tuned(cfg, alternate_sweeps=True), specs[:1], "cpu")
+    st, ctx = sim.state, sim.context
     with wp.ScopedDevice(sim.device):
         sim.rebuild_lists()
-        x_in, v_in, x_out, v_out = sim._stage_buffers(1)
-        v_out.fill_(sim.ff.vec2(7.0, 7.0))
-        wp.launch(sim.k_solve.lagged_stage, dim=st.P - 1,
-                  inputs=[sim.model, st.x, st.v_last, st.x, st.radius, st.alive, st.N, sim.nbr, sim.nbr_count,
-                          st.trial_running, st.trial_g, st.trial_exit_half, st.trial_floor,
-                          sim.scalar(0.1), *sim._stage_coefficients(1), sim._reverse(1)],
-                  outputs=[v_out, sim.ksum, x_out], block_dim=launch_block_dim(STAGE_LAUNCH_BOUNDS))  # fmt: skip
+        x_in, v_in, x_out, v_out = ctx.stage_buffers(1)
+        v_out.fill_(st.x.dtype(7.0, 7.0))
+        wp.launch(sim.kernels.solve.lagged_stage, dim=st.P - 1,
+                  inputs=[sim.model, st.x, st.v_last, st.x, st.radius, st.alive, st.N, sim.neighbors.nbr,
+                          sim.neighbors.nbr_count, st.trial_running, st.trial_g, st.trial_exit_half, st.trial_floor,
+                          sim.scalar(0.1), *ctx.stage_coefficients(1), sim.stepper.reverse(1)],
+                  outputs=[v_out, ctx.stage.ksum, x_out], block_dim=launch_block_dim(STAGE_LAUNCH_BOUNDS))  # fmt: skip
         written = v_out.numpy()
     assert (written[0] == 7.0).all() and not (written[-1] == 7.0).all()
 
 
 @pytest.mark.slow
-def test_chunk_reach_changes_only_how_often_lists_are_rebuilt(monkeypatch):
-    """CHUNK_REACH sizes the chunks between neighbour-list rebuilds; a chunk whose
+def test_chunk_reach_changes_only_how_often_lists_are_rebuilt():
+    """Tuning.chunk_reach sizes the chunks between neighbour-list rebuilds; a chunk whose
     list went stale is rolled back and redone shorter.  Longer chunks mean fewer
     rebuilds until, at a reach past the list's half-skin margin, chunks are redone
     (and their rebuilds with them); every reach gives the same trials to the last bit."""
-    import hopper.engine as engine
-
     cfg = config(40, solver="lagged", half_width=8.0)
     specs = [TrialSpec(3.0, G, 1), TrialSpec(0.6, G, 2), TrialSpec(1.5, G, 7)]
     results, counts = {}, {}
     for reach in (0.2, 0.3, 1.5):
-        monkeypatch.setattr(engine, "CHUNK_REACH", reach)
-        sim = Simulation(cfg, specs, "cpu")
+        sim = Simulation(tuned(cfg, chunk_reach=reach), specs, "cpu")
         count = counts[reach] = {"rebuilds": 0, "rollbacks": 0}
         rebuild, restore = sim.rebuild_lists, sim.state.restore
 
@@ -221,25 +220,19 @@ def test_chunk_reach_changes_only_how_often_lists_are_rebuilt(monkeypatch):
 
 
 @pytest.mark.parametrize("preset_name", ["paper", "weeks2017"])
-def test_compacting_a_batch_changes_no_trial(preset_name, monkeypatch):
+def test_compacting_a_batch_changes_no_trial(preset_name):
     """Simulation.compact moves the running trials into a batch of their own as
     others end: every trial, the compacted-away ones and those that ran on, ends
     bit for bit as in the uncompacted batch, and keeps its index."""
-    import hopper.engine as engine
-
     cfg = config(30, solver="lagged", preset_name=preset_name)
     if preset_name == "weeks2017":
         cfg = replace(cfg, scene=replace(cfg.scene, half_width=8.0))
     specs = [TrialSpec(w, 0.05, s) for s, w in enumerate([3.0, 0.6, 2.5, 0.7, 1.5, 3.0, 0.8, 2.0])]
-    plain = Simulation(cfg, specs, "cpu")
-    plain.compact_fraction = 0.0
-    expected = plain.run()
-    monkeypatch.setattr(engine, "COMPACT_MIN_TRIALS", 1)
-    sim = Simulation(cfg, specs, "cpu")
-    sim.compact_fraction = 0.9
+    expected = Simulation(tuned(cfg, compact_fraction=0.0), specs, "cpu").run()
+    sim = Simulation(tuned(cfg, compact_fraction=0.9, compact_min_trials=1), specs, "cpu")
     reported = []
     got = sim.run(on_finished=reported.extend)
-    assert len(sim._origin) < len(specs)  # it did compact
+    assert len(sim.origin) < len(specs)  # it did compact
     assert sorted(r.seed for r in reported) == sorted(s.seed for s in specs)
     for a, b in zip(got, expected):
         assert (a.seed, a.outcome, a.steps, a.n_exited) == (b.seed, b.outcome, b.steps, b.n_exited)

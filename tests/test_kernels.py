@@ -36,17 +36,18 @@ def test_neighbour_lists_are_complete_sorted_and_per_trial():
     cfg = config(100)
     piles = [random_pile(rng, 100, spread=5.0) for _ in range(2)]
     sim = constructed(cfg, [p[0] for p in piles], [p[1] for p in piles])
-    sim.max_nbr = 4  # force an overflow and the regrowth path
-    sim.nbr = sim.nbr[:, :4]
+    nl = sim.neighbors
+    nl.max_nbr = 4  # force an overflow and the regrowth path
+    nl.nbr = nl.nbr[:, :4]
     sim.rebuild_lists()
-    assert sim.max_nbr > 4
-    nbr, count = sim.nbr.numpy(), sim.nbr_count.numpy()
+    assert nl.max_nbr > 4
+    nbr, count = nl.nbr.numpy(), nl.nbr_count.numpy()
     for k, (x, _) in enumerate(piles):
         dist = np.linalg.norm(x[:, None] - x[None], axis=-1)
         for i in range(100):
             gi = 100 * k + i
             got = nbr[gi, : count[gi]]
-            expect = 100 * k + np.flatnonzero((dist[i] < sim.cutoff) & (np.arange(100) != i))
+            expect = 100 * k + np.flatnonzero((dist[i] < nl.cutoff) & (np.arange(100) != i))
             np.testing.assert_array_equal(got, expect)  # complete, sorted, same trial only
 
 
@@ -161,7 +162,7 @@ def test_a_particle_removed_since_the_list_was_built_adds_nothing():
     assert list(sim.state.alive.numpy()) == [0, 1, 1]
     parked = sim.state.x.numpy()[0]
     assert parked[1] < removal - 0.9e6 and abs(parked[0]) < 1.0
-    assert 0 in sim.nbr[1].numpy()[: sim.nbr_count.numpy()[1]]  # the list still holds A
+    assert 0 in sim.neighbors.nbr[1].numpy()[: sim.neighbors.nbr_count.numpy()[1]]  # the list still holds A
     with wp.ScopedDevice(sim.device):
         sim.step()  # no rebuild
     np.testing.assert_allclose(sim.state.v_step.numpy()[1], [0.0, -g], rtol=0, atol=1e-15)
