@@ -35,7 +35,7 @@ import numpy as np
 
 from hopper.config import INTEGRATORS, ConfigError, SimConfig, preset, validate
 from hopper.engine import Simulation, TrialSpec
-from hopper.kernels.integrate import STABILITY_BOUNDARY
+from hopper.kernels.stage import STABILITY_BOUNDARY
 
 RK_STABILITY_BOUNDARY = STABILITY_BOUNDARY
 

@@ -172,7 +172,7 @@ class HopperEngine:
         self.sim.run(max_steps=steps, collect=False)
 
     def stable(self) -> bool:
-        from hopper.kernels.integrate import UNSTABLE
+        from hopper.kernels.trial_state import UNSTABLE
 
         return int(self.sim.state.trial_status.numpy()[0]) != UNSTABLE
 

@@ -43,7 +43,7 @@ class TrialMeter:
         every: float | None = None,
         clock: Callable[[], float] = time.monotonic,
     ):
-        from hopper.kernels.integrate import FLOWING, SETTLING
+        from hopper.kernels.trial_state import FLOWING, SETTLING
 
         self.keys, self.n_particles, self.sink, self.clock = list(keys), n_particles, sink, clock
         self.every = REPORT_SECONDS if every is None else every

@@ -1,6 +1,7 @@
 """Force laws of the overdamped Durian bubble model, as Warp functions (docs/design.md#model).
 
-Every formula lives here once; the kernels in `solve.py` call these functions.
+Every formula lives here once; the kernels of the solvers (`lagged.py`, `exact.py`,
+`implicit.py`, through `stage.py`) call these functions.
 All functions are built per precision by :func:`force_functions` (float64 or
 float32), so one source serves both.
 

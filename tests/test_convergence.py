@@ -12,7 +12,7 @@ import pytest
 
 from hopper.accuracy import Method, convergence, smooth_contacts_persist, smooth_run, smooth_scene
 from hopper.config import INTEGRATORS
-from hopper.kernels.integrate import TABLEAUX
+from hopper.kernels.stage import TABLEAUX
 
 ORDERS = [("euler", 1), ("heun", 2), ("rk4", 4)] + ([("implicit", 1)] if "implicit" in INTEGRATORS else [])
 

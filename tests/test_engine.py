@@ -168,7 +168,8 @@ def test_alternating_sweeps_give_the_same_trials_bit_for_bit(integrator):
 
     import warp as wp
 
-    from hopper.kernels.solve import launch_block_dim, STAGE_LAUNCH_BOUNDS
+    from hopper.kernels.lagged import STAGE_LAUNCH_BOUNDS
+    from hopper.kernels.stage import launch_block_dim
 
     sim = Simulation(tuned(cfg, alternate_sweeps=True), specs[:1], "cpu")
     st, ctx = sim.state, sim.context
@@ -176,7 +177,7 @@ def test_alternating_sweeps_give_the_same_trials_bit_for_bit(integrator):
         sim.rebuild_lists()
         x_in, v_in, x_out, v_out = ctx.stage_buffers(1)
         v_out.fill_(st.x.dtype(7.0, 7.0))
-        wp.launch(sim.kernels.solve.lagged_stage, dim=st.P - 1,
+        wp.launch(sim.kernels.lagged.lagged_stage, dim=st.P - 1,
                   inputs=[sim.model, st.x, st.v_last, st.x, st.radius, st.alive, st.N, sim.neighbors.nbr,
                           sim.neighbors.nbr_count, st.trial_running, st.trial_g, st.trial_exit_half, st.trial_floor,
                           sim.scalar(0.1), *ctx.stage_coefficients(1), sim.stepper.reverse(1)],

@@ -6,7 +6,7 @@ import warp as wp
 
 import numpy_reference as ref
 from helpers_sim import config, constructed, random_pile
-from hopper.kernels.integrate import FLOWING
+from hopper.kernels.trial_state import FLOWING
 
 
 def _reference(cfg, x, r, w_over_d, g, floor=True):
@@ -94,7 +94,7 @@ def test_per_trial_reduction_of_the_end_of_step_matches_numpy(n):
     moving flows on, and a trial that has ended is left as it is."""
     import warp as wp
 
-    from hopper.kernels.integrate import CLOGGED, DRAINED, integrate_kernels
+    from hopper.kernels.trial_state import CLOGGED, DRAINED, trial_state_kernels
 
     rng = np.random.default_rng(n)
     T = 4
@@ -105,7 +105,7 @@ def test_per_trial_reduction_of_the_end_of_step_matches_numpy(n):
     metric = rng.exponential(size=(T, n)) * flags
     vy = rng.exponential(size=(T, n)) * flags
     metric[1] = 0.0  # a trial with nobody moving above the exit
-    ki = integrate_kernels(wp.float64)
+    ki = trial_state_kernels(wp.float64)
     u = ki.TrialUpdate()
     u.dt, u.n_stages, u.settle_speed, u.clog_speed = 0.1, 4, 0.01, 1e-10
 

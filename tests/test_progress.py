@@ -11,7 +11,7 @@ from rich.console import Console
 
 
 def test_trial_meter_reports_running_trials_at_most_every_interval():
-    from hopper.kernels.integrate import CLOGGED, FLOWING, SETTLING
+    from hopper.kernels.trial_state import CLOGGED, FLOWING, SETTLING
     from hopper.progress import TrialMeter
 
     now = [0.0]

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 
-from hopper.kernels.integrate import CHATTER, CHATTER_STEPS
+from hopper.kernels.step_end import CHATTER, CHATTER_STEPS
 from hopper.outcomes import STATUS_NAMES, Status, TrialResult
 
 if TYPE_CHECKING:

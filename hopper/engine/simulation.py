@@ -17,9 +17,14 @@ from hopper.engine.results import results_at_slots
 from hopper.engine.state import BatchState, TrialSpec
 from hopper.engine.steppers import CGBuffers, ExactRK, LaggedRK, StageBuffers, StepContext, StepEndBuffers, make_stepper
 from hopper.kernels.forces import PAIRS_CONTINUOUS, PAIRS_LISTED, WALL_INVERSE, WALL_LINEAR, force_functions
-from hopper.kernels.integrate import STABILITY_BOUNDARY, TABLEAUX, integrate_kernels
+from hopper.kernels.cg import cg_kernels
+from hopper.kernels.exact import exact_kernels
+from hopper.kernels.implicit import implicit_kernels
+from hopper.kernels.lagged import lagged_kernels
 from hopper.kernels.neighbors import neighbor_kernels
-from hopper.kernels.solve import solve_kernels
+from hopper.kernels.stage import STABILITY_BOUNDARY, TABLEAUX
+from hopper.kernels.step_end import step_end_kernels
+from hopper.kernels.trial_state import trial_state_kernels
 from hopper.outcomes import TrialResult
 from hopper.scene import initial_state
 
@@ -130,8 +135,10 @@ class Simulation:
         self.device = resolve_device(device)
         self.scalar = wp.float64 if config.numerics.precision == "float64" else wp.float32
         self.tableau = TABLEAUX[config.numerics.integrator]
-        self.kernels = SimpleNamespace(nbr=neighbor_kernels(self.scalar), solve=solve_kernels(self.scalar),
-                                       integrate=integrate_kernels(self.scalar))  # fmt: skip
+        S = self.scalar
+        self.kernels = SimpleNamespace(nbr=neighbor_kernels(S), lagged=lagged_kernels(S), exact=exact_kernels(S),
+                                       implicit=implicit_kernels(S), cg=cg_kernels(S), step_end=step_end_kernels(S),
+                                       trial_state=trial_state_kernels(S))  # fmt: skip
         positions, self.initial_radii, velocities = initial_particles(config, self.trials, initial)  # radii (T, N) [<R>]
         self.model = build_model(config, self.scalar)
         self.listed_pairs = self.model.pair_list == PAIRS_LISTED
@@ -258,7 +265,7 @@ class Simulation:
                 ctx.refresh_pairs(every_trial=True)
             zero = wp.zeros_like(st.v_last)
             wp.launch(
-                self.kernels.solve.cg_begin,
+                self.kernels.exact.cg_begin,
                 dim=st.P,
                 inputs=[self.model, st.x, zero, *ctx.topology(), st.trial_running, *ctx.trial_terms()],
                 outputs=[ctx.stage.vbuf[0], cg.diag, cg.res, cg.direction, *cg.per_particle],

@@ -8,8 +8,9 @@
 - :class:`ImplicitEuler`: linearly implicit Euler, (C + bL + dt K) dx = dt F(x0),
   x1 = x0 + dx, one CG solve a step.
 
-Each ends its step in the same end-of-step kernels (kernels/step_end.py): commit,
-exits, removals, then the per-trial state machine (:func:`end_trials`).
+Each ends its step in the same end-of-step kernels (kernels/step_end.py: commit,
+exits, removals), then the per-trial state machine (kernels/trial_state.py,
+:func:`end_trials`).
 """
 
 from __future__ import annotations
@@ -23,8 +24,10 @@ import warp as wp
 from hopper.config import SimConfig, Tuning
 from hopper.engine.neighbors import NeighborList
 from hopper.engine.state import BatchState
-from hopper.kernels.integrate import CLOG_SPEED, CLOG_VY, LAST_STAGE_LAUNCH_BOUNDS, Tableau
-from hopper.kernels.solve import REDUCE_TILE, STAGE_LAUNCH_BOUNDS, launch_block_dim
+from hopper.kernels.cg import REDUCE_TILE
+from hopper.kernels.lagged import LAST_STAGE_LAUNCH_BOUNDS, STAGE_LAUNCH_BOUNDS
+from hopper.kernels.stage import Tableau, launch_block_dim
+from hopper.kernels.step_end import CLOG_SPEED, CLOG_VY
 
 
 class StageBuffers:
@@ -45,7 +48,7 @@ class StepEndBuffers:
     part_vmax (clog metric / g above the exit), part_vymax (|v_y| / g above the
     exit), part_in_hopper (1 or 0); per trial (T,): their reductions trial_vmax,
     trial_vymax, trial_in_hopper (an exact count held in the scalar type), and
-    trial_unstable (int32, kernels/integrate.py BLOW_UP or CHATTER).  Per batch
+    trial_unstable (int32, kernels/step_end.py BLOW_UP or CHATTER).  Per batch
     (1,): chunk_vmax (scalar, the fastest step speed of the chunk), stale (int32,
     some list went stale), pair_overflow (int32, the longest contact list that
     did not fit)."""
@@ -99,7 +102,7 @@ class StepContext:
     scalar: object
     tableau: Tableau
     model: object
-    kernels: SimpleNamespace  # .nbr, .solve, .integrate
+    kernels: SimpleNamespace  # by module of kernels/: .nbr, .lagged, .exact, .implicit, .cg, .step_end, .trial_state
     state: BatchState
     neighbors: NeighborList
     stage: StageBuffers
@@ -158,7 +161,7 @@ def sum_per_trial(ctx: StepContext, values, out) -> None:
     """out[t] = the sum of values over trial t's particles (one tile block per trial)."""
     st = ctx.state
     wp.launch_tiled(
-        ctx.kernels.solve.sum_per_trial, dim=[st.T], inputs=[values.reshape((st.T, st.N)), st.N, out], block_dim=REDUCE_TILE
+        ctx.kernels.cg.sum_per_trial, dim=[st.T], inputs=[values.reshape((st.T, st.N)), st.N, out], block_dim=REDUCE_TILE
     )
 
 
@@ -171,7 +174,7 @@ def conjugate_gradients(ctx: StepContext, matvec: Callable[[], None], iterate) -
     iterates until |r| <= tol |rhs| or max_cg_iter; trials stop independently
     (batch invariance), and the loop runs while any trial is active, as a
     conditional node inside a captured graph."""
-    st, k, cg, S = ctx.state, ctx.kernels.solve, ctx.cg, ctx.scalar
+    st, k, cg, S = ctx.state, ctx.kernels.cg, ctx.cg, ctx.scalar
     num = ctx.config.numerics
     res2, other = cg.per_particle
     tol2 = S(num.tol**2)
@@ -211,10 +214,10 @@ def conjugate_gradients(ctx: StepContext, matvec: Callable[[], None], iterate) -
 
 
 def step_end_args(ctx: StepContext):
-    """The end-of-step arrays and constants (kernels/integrate.py StepEnd)."""
+    """The end-of-step arrays and constants (kernels/step_end.py StepEnd)."""
     st, S = ctx.state, ctx.scalar
     num, pr = ctx.config.numerics, ctx.config.protocol
-    end = ctx.kernels.integrate.StepEnd()
+    end = ctx.kernels.step_end.StepEnd()
     end.dt, end.skin_half, end.removal_y = S(num.dt), S(0.5 * num.skin), S(pr.removal_y)
     end.clog_component = CLOG_VY if pr.clog_component == "vy" else CLOG_SPEED
     end.check_mode = int(pr.check_every is not None)
@@ -229,10 +232,10 @@ def step_end_args(ctx: StepContext):
 
 
 def trial_update_args(ctx: StepContext):
-    """The per-trial state machine's arrays and constants (kernels/integrate.py TrialUpdate)."""
+    """The per-trial state machine's arrays and constants (kernels/trial_state.py TrialUpdate)."""
     st, S = ctx.state, ctx.scalar
     num, pr = ctx.config.numerics, ctx.config.protocol
-    u = ctx.kernels.integrate.TrialUpdate()
+    u = ctx.kernels.trial_state.TrialUpdate()
     u.dt, u.n_stages = float(num.dt), ctx.tableau.stages
     u.settle_speed, u.clog_speed = S(pr.settle_speed), S(pr.clog_speed)
     u.check_every = float(pr.check_every) if pr.check_every is not None else -1.0
@@ -252,7 +255,7 @@ def end_trials(ctx: StepContext) -> None:
     st, e = ctx.state, ctx.end
     per_trial = (st.T, st.N)
     wp.launch_tiled(
-        ctx.kernels.integrate.reduce_trials,
+        ctx.kernels.trial_state.reduce_trials,
         dim=[st.T],
         inputs=[e.part_in_hopper.reshape(per_trial), e.part_vmax.reshape(per_trial), e.part_vymax.reshape(per_trial), st.N,
                 trial_update_args(ctx)],
@@ -261,11 +264,11 @@ def end_trials(ctx: StepContext) -> None:
 
 
 def finalize_step(ctx: StepContext, end) -> None:
-    """Commit the last stage's result (kernels/integrate.py finalize_step)."""
+    """Commit the last stage's result (kernels/step_end.py finalize_step)."""
     st, b = ctx.state, ctx.stage
     last = ctx.tableau.stages - 1
     wp.launch(
-        ctx.kernels.integrate.finalize_step,
+        ctx.kernels.step_end.finalize_step,
         dim=st.P,
         inputs=[b.xbuf[last % 2], b.vbuf[last % 2], b.ksum, st.trial_slot, st.trial_running, st.trial_g, end],
     )
@@ -296,7 +299,7 @@ class Stepper:
 
 class LaggedRK(Stepper):
     """RK stages of one Jacobi sweep each, v_i = (F_i + b sum_j v_j) / (c R_i^2 + b n_i)
-    with v_j of the stage before (kernels/solve.py lagged_row)."""
+    with v_j of the stage before (kernels/lagged.py lagged_row)."""
 
     def reverse(self, s: int) -> int:
         """1 where stage s walks the particles from the last (Tuning.alternate_sweeps)."""
@@ -307,7 +310,7 @@ class LaggedRK(Stepper):
         st = ctx.state
         x_in, v_in, x_out, v_out = ctx.stage_buffers(s)
         wp.launch(
-            ctx.kernels.solve.lagged_stage,
+            ctx.kernels.lagged.lagged_stage,
             dim=st.P,
             inputs=[ctx.model, x_in, v_in, st.x, st.radius, st.alive, st.N, *ctx.pairs(), st.trial_running, *ctx.trial_terms(),
                     ctx.scalar(ctx.config.numerics.dt), *ctx.stage_coefficients(s), self.reverse(s)],
@@ -331,7 +334,7 @@ class LaggedRK(Stepper):
         st = ctx.state
         x_in, v_in, _, _ = ctx.stage_buffers(last)
         wp.launch(
-            ctx.kernels.integrate.lagged_last_stage,
+            ctx.kernels.lagged.lagged_last_stage,
             dim=st.P,
             inputs=[ctx.model, x_in, v_in, st.N, *ctx.pairs(), st.trial_running, *ctx.trial_terms(),
                     ctx.stage.ksum, ctx.scalar(ctx.tableau.b[last]), self.reverse(last), end],
@@ -344,7 +347,7 @@ class ExactRK(Stepper):
 
     def stage(self, s: int) -> None:
         ctx = self.ctx
-        st, k, cg = ctx.state, ctx.kernels.solve, ctx.cg
+        st, k, cg = ctx.state, ctx.kernels.exact, ctx.cg
         x_in, v_in, x_out, v_out = ctx.stage_buffers(s)
         wp.launch(
             k.cg_begin,
@@ -382,7 +385,7 @@ class ImplicitEuler(Stepper):
 
     def advance(self, end) -> None:
         ctx = self.ctx
-        st, k, cg, b = ctx.state, ctx.kernels.solve, ctx.cg, ctx.stage
+        st, k, cg, b = ctx.state, ctx.kernels.implicit, ctx.cg, ctx.stage
         dt = ctx.scalar(ctx.config.numerics.dt)
         wp.launch(
             k.implicit_begin,
