@@ -140,7 +140,9 @@ def accuracy(
     from hopper.warp_setup import init_warp
 
     init_warp()
-    from hopper.accuracy import BenchSetting, Method, accuracy_suite, default_methods, key_campaign_methods, write_accuracy_report
+    from hopper.accuracy.bench import BenchSetting, accuracy_suite
+    from hopper.accuracy.report import write_accuracy_report
+    from hopper.accuracy.studies import Method, default_methods, key_campaign_methods
     from hopper.campaign import git_commit
     from hopper.engine import resolve_device
 
@@ -224,7 +226,8 @@ def stability(
     from hopper.warp_setup import init_warp
 
     init_warp()
-    from hopper.accuracy import INTEGRATORS, _json_safe, convergence, float32_floor, stability_table
+    from hopper.accuracy.report import json_safe
+    from hopper.accuracy.studies import INTEGRATORS, convergence, float32_floor, stability_table
     from hopper.campaign import git_commit
 
     if particles < 2 or steps < 10:
@@ -264,7 +267,7 @@ def stability(
             f"equilibrium; float64 reaches {fl['float64_final']:.2e} (and keeps decaying)"
         )
     out.mkdir(parents=True, exist_ok=True)
-    (out / "bench_stability.json").write_text(json.dumps(_json_safe(doc), indent=2))
+    (out / "bench_stability.json").write_text(json.dumps(json_safe(doc), indent=2))
     console.print(f"wrote {out / 'bench_stability.json'}")
 
 

@@ -7,17 +7,16 @@ import math
 import pytest
 from typer.testing import CliRunner
 
-from hopper.accuracy import (
-    LIFT,
+from hopper.accuracy.bench import (
     BenchSetting,
-    Method,
     campaign_statistics,
     compare_statistics,
     opened_piles,
-    pareto_front,
     trajectory_error,
     trajectory_point,
 )
+from hopper.accuracy.report import pareto_front
+from hopper.accuracy.studies import LIFT, Method
 from hopper.config import ConfigError
 from hopper.cli.app import app
 

@@ -1,6 +1,6 @@
 """Convergence orders of the integrators, through the full engine (docs/numerics.md).
 
-The smooth scene (hopper.accuracy.smooth_scene): a rhombus of four overlapping
+The smooth scene (hopper.accuracy.studies.smooth_scene): a rhombus of four overlapping
 disks relaxing under gravity plus one disk pressed into the floor; over t in [0, 2]
 no contact opens or closes, so the right-hand side v(x) is smooth.  Errors are the
 largest position difference at t = 2 against the same method at dt_min / 64, with
@@ -10,7 +10,7 @@ the exact solver at tol 1e-14; the slope of log error against log dt is the orde
 import numpy as np
 import pytest
 
-from hopper.accuracy import Method, convergence, smooth_contacts_persist, smooth_run, smooth_scene
+from hopper.accuracy.studies import Method, convergence, smooth_contacts_persist, smooth_run, smooth_scene
 from hopper.config import INTEGRATORS
 from hopper.kernels.stage import TABLEAUX
 

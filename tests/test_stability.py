@@ -1,7 +1,7 @@
 """Where each method fails (docs/numerics.md): stability limits, the engine's stop
 past them, and float32's speed floor.
 
-Scene: 40 disks at rest on the temporary floor (hopper.accuracy.settled_pile,
+Scene: 40 disks at rest on the temporary floor (hopper.accuracy.studies.settled_pile,
 relaxed to max |v(x)| / g ~ 1e-10), g = 0.05.  Linear theory: a mode decaying at
 rate lambda is stable under an explicit Runge-Kutta method while lambda dt stays
 inside the method's real stability interval (2 for Euler and Heun, 2.785 for RK4);
@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from hopper.accuracy import (
+from hopper.accuracy.studies import (
     RK_STABILITY_BOUNDARY,
     Method,
     bisect_dt,
@@ -215,7 +215,7 @@ def test_float32_cannot_hold_a_pile_at_rest(pile):
     forces leaves speeds ~1e-6 g, 1e4 times above the paper's clog criterion, while
     float64 stays at its 1e-10 g.  (Started from a fill, float32 stalls higher still:
     docs/numerics.md.)"""
-    from hopper.accuracy import _loose_clog, _simulation, pile_config
+    from hopper.accuracy.studies import _loose_clog, _simulation, pile_config
 
     pos, rad, _, _ = pile
     speeds = {}

@@ -100,6 +100,31 @@ class SigmoidFit:
         return sigmoid(np.asarray(x, dtype=float), self.a, self.s)
 
 
+def mean_and_se(values) -> tuple[float, float]:
+    """(mean, standard error s / sqrt(n), s with n - 1 degrees of freedom) of
+    values; the error is NaN for fewer than two values, both for none."""
+    v = np.asarray(values, float)
+    if len(v) == 0:
+        return float("nan"), float("nan")
+    se = float(v.std(ddof=1) / math.sqrt(len(v))) if len(v) > 1 else float("nan")
+    return float(v.mean()), se
+
+
+def proportion_se(p: float, n: int) -> float:
+    """Standard error of a binomial proportion p of n, sqrt(p (1 - p) / n), kept
+    above that of p(1 - p) = 1/(4n) (so that 0 of n and n of n still carry an
+    error); NaN for n = 0."""
+    return math.sqrt(max(p * (1 - p), 0.25 / max(n, 1)) / max(n, 1)) if n else float("nan")
+
+
+def z_score(difference: float, se1: float, se2: float) -> float:
+    """|difference| in units of the combined standard error sqrt(se1^2 + se2^2) of
+    two independent estimates; without a finite, positive combined error, 0 for a
+    zero difference and inf for any other."""
+    s = math.hypot(se1, se2) if math.isfinite(se1) and math.isfinite(se2) else float("nan")
+    return abs(difference) / s if s > 0 else (0.0 if difference == 0 else float("inf"))
+
+
 def sigmoid(x: np.ndarray, a: float, s: float) -> np.ndarray:
     """P(x) = 1 / (1 + exp((x - a)/s)) (paper, Fig. 2 caption), via scipy.special.expit."""
     return special.expit(-(x - a) / s)
