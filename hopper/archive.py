@@ -664,6 +664,27 @@ def tuning_provenance(config: SimConfig) -> dict[str, str]:
     return {"tuning": json.dumps(asdict(config.tuning), sort_keys=True)}
 
 
+def _check_append(path: str, config: SimConfig, results: Sequence[TrialResult]) -> Campaign:
+    """The archive at path, if these results may be appended to it: a schema this
+    hopper writes, the same configuration, none of its trials again."""
+    campaign = open_archive(path)
+    if campaign.schema_version[1] > SCHEMA_VERSION[1]:
+        raise ArchiveError(
+            f"archive {path} has schema version {campaign.schema_version[0]}.{campaign.schema_version[1]}, "
+            f"newer than hopper {__version__} writes ({SCHEMA_VERSION[0]}.{SCHEMA_VERSION[1]}); "
+            "append with a newer hopper"
+        )
+    diff = _config_difference(campaign.config, config)
+    if diff:
+        raise ArchiveError(f"archive {path} was made with a different configuration ({diff}); use a new file")
+    present = set(_trial_keys(campaign.trials))
+    for r in results:
+        key = _key(r)
+        if key in present:
+            raise ArchiveError(f"trial {_describe_key(key)} is already in archive {path}")
+    return campaign
+
+
 def append_trials(
     path: str | os.PathLike,
     config: SimConfig,
@@ -702,21 +723,7 @@ def append_trials(
     with _directory_guard(path) as dir_fd:
         exists = os.path.exists(path)
         if exists:
-            campaign = open_archive(path)
-            if campaign.schema_version[1] > SCHEMA_VERSION[1]:
-                raise ArchiveError(
-                    f"archive {path} has schema version {campaign.schema_version[0]}.{campaign.schema_version[1]}, "
-                    f"newer than hopper {__version__} writes ({SCHEMA_VERSION[0]}.{SCHEMA_VERSION[1]}); "
-                    "append with a newer hopper"
-                )
-            diff = _config_difference(campaign.config, config)
-            if diff:
-                raise ArchiveError(f"archive {path} was made with a different configuration ({diff}); use a new file")
-            present = set(_trial_keys(campaign.trials))
-            for r in results:
-                key = _key(r)
-                if key in present:
-                    raise ArchiveError(f"trial {_describe_key(key)} is already in archive {path}")
+            campaign = _check_append(path, config, results)
             if not results:
                 return
         tmp = path + ".tmp"

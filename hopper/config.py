@@ -309,7 +309,17 @@ def _check_types(cfg: SimConfig) -> None:
 def validate(cfg: SimConfig) -> SimConfig:
     """Check every field; return cfg unchanged or raise ConfigError (one line)."""
     _check_types(cfg)
-    s, p, n, pr = cfg.scene, cfg.physics, cfg.numerics, cfg.protocol
+    _validate_scene(cfg.scene)
+    _validate_physics(cfg.physics)
+    _validate_numerics(cfg.numerics)
+    _validate_protocol(cfg)
+    _validate_tuning(cfg.tuning)
+    if cfg.preset not in PRESETS:
+        raise ConfigError(f"unknown preset {cfg.preset!r}; choose one of: {', '.join(PRESETS)}")
+    return cfg
+
+
+def _validate_scene(s: Scene) -> None:
     if not isinstance(s.n_particles, int) or isinstance(s.n_particles, bool) or s.n_particles < 1:
         raise ConfigError(f"particles must be a positive integer, got {s.n_particles!r}")
     if s.n_particles > 10_000_000:
@@ -331,6 +341,8 @@ def validate(cfg: SimConfig) -> SimConfig:
         raise ConfigError(f"clip_sigma must lie in (0, 5], got {s.clip_sigma!r}")
     if s.polydispersity * s.clip_sigma >= 0.9:
         raise ConfigError("polydispersity * clip_sigma must stay below 0.9 (radii must be positive)")
+
+def _validate_physics(p: Physics) -> None:
     for name in ("g", "F0", "c", "rho"):
         _finite_positive(name, getattr(p, name))
     if not (math.isfinite(p.b) and p.b >= 0):  # b = 0: drag only; C + bL = C (c R^2 > 0) stays SPD
@@ -341,6 +353,8 @@ def validate(cfg: SimConfig) -> SimConfig:
         raise ConfigError(f"coupling_range must lie in [1, 1.5], got {p.coupling_range!r}")
     if p.pair_list not in PAIR_LISTS:
         raise ConfigError(f"unknown pair list {p.pair_list!r}; choose one of: {', '.join(PAIR_LISTS)}")
+
+def _validate_numerics(n: Numerics) -> None:
     _finite_positive("dt", n.dt)
     if n.lagged_start not in LAGGED_STARTS:
         raise ConfigError(f"unknown lagged start {n.lagged_start!r}; choose one of: {', '.join(LAGGED_STARTS)}")
@@ -355,6 +369,9 @@ def validate(cfg: SimConfig) -> SimConfig:
     if not (isinstance(n.max_cg_iter, int) and n.max_cg_iter >= 1):
         raise ConfigError(f"max_cg_iter must be a positive integer, got {n.max_cg_iter!r}")
     _finite_positive("skin", n.skin)
+
+def _validate_protocol(cfg: SimConfig) -> None:
+    s, p, n, pr = cfg.scene, cfg.physics, cfg.numerics, cfg.protocol
     if pr.clog_component not in CLOG_COMPONENTS:
         raise ConfigError(f"unknown clog component {pr.clog_component!r}; choose one of: speed, vy")
     _finite_positive("settle_speed", pr.settle_speed)
@@ -390,10 +407,6 @@ def validate(cfg: SimConfig) -> SimConfig:
         raise ConfigError(f"removal_y must be a finite height below the exit (negative), got {pr.removal_y!r}")
     if not (0.0 < pr.floor_y < 5.0):
         raise ConfigError(f"floor_y must lie in (0, 5), got {pr.floor_y!r}")
-    _validate_tuning(cfg.tuning)
-    if cfg.preset not in PRESETS:
-        raise ConfigError(f"unknown preset {cfg.preset!r}; choose one of: {', '.join(PRESETS)}")
-    return cfg
 
 
 def _validate_tuning(t: Tuning) -> None:

@@ -163,14 +163,22 @@ def check_feasible(
     if conditions is None:
         conditions = [(config.scene.w_over_d, config.physics.g)]
     cuda = device.startswith("cuda")
-    n, s = config.numerics, config.scene
     total_trials = trials * len(conditions)
     n_workers = min(max(1, workers), total_trials)
     if cuda:
         at_once = min(batch or 4096, total_trials)
     else:
         at_once = n_workers * min(batch or 1, -(-total_trials // n_workers))
-    warnings = []
+    _check_first_step(config, conditions)
+    warnings = _check_solver(config)
+    _check_memory(config, at_once, device)
+    warning = _check_durations(config, conditions, trials, device, at_once if cuda else n_workers, n_workers)
+    return warnings + ([warning] if warning else [])
+
+
+def _check_first_step(config: SimConfig, conditions: Sequence[tuple[float, float]]) -> None:
+    """Refuse a condition whose free particle falls past the blow-up test in one step."""
+    n = config.numerics
     step_limit = min(0.5, 0.5 * n.skin)  # the smallest disk's R/2 (R <= <R> = 1) or skin/2
     for w, g in conditions:
         v = free_fall_speed(config.with_condition(w, g))
@@ -182,6 +190,11 @@ def check_feasible(
                 f"{step_limit * config.physics.c / config.physics.rho:.3g}"
             )
 
+
+def _check_solver(config: SimConfig) -> list[str]:
+    """Warn past the explicit stability limit; refuse a tol CG cannot reach."""
+    n = config.numerics
+    warnings = []
     from hopper.engine import explicit_dt_limit
 
     limit = explicit_dt_limit(config)
@@ -198,6 +211,12 @@ def check_feasible(
                 f"bottom out near the machine epsilon {eps:.2g}): every solve would run to max_cg_iter and end "
                 f"unconverged; use a tol of at least {8 * eps:.2g}"
             )
+    return warnings
+
+
+def _check_memory(config: SimConfig, at_once: int, device: str) -> None:
+    """Refuse trials run at once that need more memory than the device has."""
+    n, s = config.numerics, config.scene
     need = at_once * s.n_particles * BYTES_PER_PARTICLE[n.precision]
     memory = _machine_memory(device)
     if memory is not None and need > memory[0]:
@@ -207,6 +226,14 @@ def check_feasible(
             "use fewer particles, or fewer trials at once (--batch, --workers)"
         )
 
+
+def _check_durations(config: SimConfig, conditions: Sequence[tuple[float, float]], trials: int, device: str,
+                     parallel: int, n_workers: int) -> str | None:  # fmt: skip
+    """Refuse a condition whose pile cannot settle in its budget, or whose one
+    trial would take a year or more; warn (the returned line) of a long run.
+    parallel: the trials that run at once (CUDA) or the CPU workers."""
+    n, s = config.numerics, config.scene
+    total_trials = trials * len(conditions)
     total_seconds, slowest = 0.0, None
     for w, g in conditions:
         cfg = config.with_condition(w, g)
@@ -233,18 +260,18 @@ def check_feasible(
                 f"~{trial_steps(cfg, TYPICAL_FALLS):.2g} steps of dt = {n.dt:g}; raise g or dt (--integrator implicit "
                 "takes large steps), or use fewer particles"
             )
-        rate = particle_steps_per_second(cfg, device, at_once if cuda else n_workers)
+        rate = particle_steps_per_second(cfg, device, parallel)
         seconds = trials * s.n_particles * trial_steps(cfg, TYPICAL_FALLS) / rate
         total_seconds += seconds
         if slowest is None or seconds > slowest[0]:
             slowest = (seconds, w, g, height)
     if total_seconds > WARN_SECONDS and slowest is not None:
         _, w, g, height = slowest
-        where = "the GPU" if cuda else f"{n_workers} CPU worker(s)"
-        warnings.append(
+        where = "the GPU" if device.startswith("cuda") else f"{n_workers} CPU worker(s)"
+        return (
             f"expected cost ~{_duration(total_seconds)} on {where} for {total_trials:,} trial(s) of "
             f"{s.n_particles:,} particles (~{trial_steps(config.with_condition(w, g), TYPICAL_FALLS):.2g} steps a trial "
             f"at g = {g:g}: a pile {height:.3g} <R> high settles and flows at about the free-fall speed; "
             "speeds measured in BENCHMARKS.md)"
         )
-    return warnings
+    return None
