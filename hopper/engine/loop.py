@@ -63,6 +63,14 @@ class ChunkLoop:
     def __init__(self):
         self.chunk = 1
         self.snapshot: dict | None = None
+        self._clock = 0.0  # perf_counter() of the last addition to the batch's wall time
+
+    def _charge_wall_time(self, sim: "Simulation") -> None:
+        """Add the time since the clock was last read to sim.wall_time: the results
+        handed out early carry the batch's wall time so far."""
+        now = time.perf_counter()
+        sim.wall_time += now - self._clock
+        self._clock = now
 
     def run(
         self,
@@ -74,12 +82,12 @@ class ChunkLoop:
         """Step `sim` until every trial has ended or max_steps (see Simulation.run)."""
         chunk = self.chunk
         done_steps = 0
-        clock = [time.perf_counter()]
+        self._clock = time.perf_counter()
         with wp.ScopedDevice(sim.device):
             while True:
                 running = sim.state.trial_running.numpy()
                 if on_finished is not None:
-                    self._report_ended(sim, running, on_finished, clock)
+                    self._report_ended(sim, running, on_finished)
                 if not running.any() or (max_steps is not None and done_steps >= max_steps):
                     break
                 if self._compaction_due(sim, running):
@@ -99,16 +107,14 @@ class ChunkLoop:
                     progress(sim.state.trial_status.numpy(), sim.state.trial_remaining.numpy())
             wp.synchronize_device(sim.device)
         self.chunk = chunk
-        sim.wall_time += time.perf_counter() - clock[0]
+        self._charge_wall_time(sim)
 
-    @staticmethod
-    def _report_ended(sim: "Simulation", running: np.ndarray, on_finished, clock: list[float]) -> None:
+    def _report_ended(self, sim: "Simulation", running: np.ndarray, on_finished) -> None:
         """Hand the trials that ended since the last report to on_finished, each once."""
         ended = sim.origin[(running == 0) & ~sim.reported[sim.origin]]
         if len(ended):
             sim.reported[ended] = True
-            sim.wall_time += time.perf_counter() - clock[0]
-            clock[0] = time.perf_counter()
+            self._charge_wall_time(sim)
             on_finished(sim.results(ended))
 
     @staticmethod
