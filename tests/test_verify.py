@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import shutil
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -13,6 +14,8 @@ from hopper.archive import open_archive
 from hopper.cli.app import app
 from hopper.sweep import build_spec, run_sweep
 from hopper.verify import MISMATCH, OK, SKIPPED, compare, verify_archive
+
+COMMITTED = Path(__file__).resolve().parents[1] / "archive"
 
 runner = CliRunner()
 WIDE = {"COLUMNS": "400"}
@@ -148,3 +151,13 @@ def test_compare_is_bitwise():
     b.t_settle = -0.0 if a.t_settle == 0.0 else np.nextafter(a.t_settle, 0)
     diffs = compare(a, b)
     assert any(d.startswith("exit_times: 1 of") for d in diffs) and any(d.startswith("t_settle") for d in diffs)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(p.name for p in COMMITTED.glob("cpu_N[12]00_*.h5")))
+def test_committed_cpu_archives_replay_bit_for_bit(name):
+    """The first and last trials of each committed 100- and 200-particle CPU
+    archive replay bit for bit with today's engine (the 800-particle ones take
+    minutes a trial; `hopper verify` replays them on demand)."""
+    report = verify_archive(COMMITTED / name, trials=[0, -1])
+    assert [c.status for c in report.checks] == [OK, OK], [c.differences for c in report.checks]
