@@ -41,7 +41,9 @@ def archivable(results: Sequence[TrialResult], config: SimConfig) -> list[TrialR
     Unstable results pass too (they are reported, never archived).
 
     A clogged trial gets its clogging arch (:func:`hopper.arch.find_arch` on its
-    final state), which the engine does not look for.
+    final state), which the engine does not look for; where it ran on past the
+    check at which the clog certificate held, arch_certified says whether the arch
+    of the state then was already that arch (kernels/clog_certificate.py).
     """
     from hopper.arch import find_arch
     from hopper.scene import HopperGeometry
@@ -50,7 +52,13 @@ def archivable(results: Sequence[TrialResult], config: SimConfig) -> list[TrialR
     for r in results:
         if r.outcome == CLOGGED and len(r.arch_ids) == 0:
             scene = config.with_condition(w_over_d=r.w_over_d).scene
-            r = replace(r, arch_ids=find_arch(r.final_positions, r.final_radii, r.final_ids, HopperGeometry.from_scene(scene)))
+            geometry = HopperGeometry.from_scene(scene)
+            r = replace(r, arch_ids=find_arch(r.final_positions, r.final_radii, r.final_ids, geometry))
+            if len(r.certified_ids):
+                # a particle that left after the check already makes it a mismatch
+                same = np.array_equal(r.certified_ids, r.final_ids)
+                then = find_arch(r.certified_positions, r.final_radii, r.final_ids, geometry) if same else None
+                r = replace(r, arch_certified=int(same and np.array_equal(then, r.arch_ids)))
         out.append(r)
     return out
 

@@ -127,6 +127,14 @@ class Protocol:
     its last stage's (so that a spurious fixed point of an unstable step is not
     taken for rest); 'vy': |v_y| of the step's mean velocity (the 2017 code, for
     the clog and the settle test alike)."""
+    clog_test: str = "threshold"
+    """How a clog is recognised: 'threshold', max metric / g < clog_speed at a check;
+    'certified', that or, earlier, the certificate of kernels/clog_certificate.py
+    (the metric fell geometrically, at one rate, below 1e-6, and no particle can
+    still exit or move by 1e-3 of its radius): the same outcome, N and arch, four
+    decades of decay sooner (docs/design.md#outcomes).  The presets, and so every
+    new run of the CLI and the API, use 'certified'; this default is for
+    configurations recorded before the field existed, which used the threshold."""
     check_every: float | None = None
     """Distance fallen g t [<R>] between the tests for settling, clogging and
     draining and the removal of particles below removal_y.  None: after every
@@ -243,6 +251,7 @@ PAIR_LISTS = ("continuous", "weeks2017")
 FILLS = ("rows", "weeks2017")
 LAGGED_STARTS = ("last_stage", "step_mean")
 CLOG_COMPONENTS = ("speed", "vy")
+CLOG_TESTS = ("threshold", "certified")
 
 
 WEEKS2017_WALL_ANGLE = 34.0 * 3.14159265 / math.pi
@@ -264,13 +273,13 @@ def preset(name: str) -> SimConfig:
       initial rows, slanted walls without side walls, an exit channel below the exit.
     """
     if name == "paper":
-        return SimConfig(preset="paper")
+        return SimConfig(protocol=Protocol(clog_test="certified"), preset="paper")
     if name == "weeks2017":
         return SimConfig(
             scene=Scene(half_width=None, outlet_walls=True, wall_angle_deg=WEEKS2017_WALL_ANGLE, fill="weeks2017"),
             physics=Physics(wall_law="inverse", coupling_range=1.1, pair_list="weeks2017"),
             numerics=Numerics(solver="lagged", lagged_start="step_mean"),
-            protocol=Protocol(clog_component="vy", check_every=0.4),
+            protocol=Protocol(clog_component="vy", check_every=0.4, clog_test="certified"),
             preset="weeks2017",
         )
     raise ConfigError(f"unknown preset {name!r}; choose one of: paper, weeks2017")
@@ -374,6 +383,8 @@ def _validate_protocol(cfg: SimConfig) -> None:
     s, p, n, pr = cfg.scene, cfg.physics, cfg.numerics, cfg.protocol
     if pr.clog_component not in CLOG_COMPONENTS:
         raise ConfigError(f"unknown clog component {pr.clog_component!r}; choose one of: speed, vy")
+    if pr.clog_test not in CLOG_TESTS:
+        raise ConfigError(f"unknown clog test {pr.clog_test!r}; choose one of: {', '.join(CLOG_TESTS)}")
     _finite_positive("settle_speed", pr.settle_speed)
     _finite_positive("clog_speed", pr.clog_speed)
     if n.precision == "float32":

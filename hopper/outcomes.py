@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -80,6 +81,23 @@ class TrialResult:
     the run saved frames."""
     frame_steps: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     """(n_frames,) int64: the trial's step count at each frame."""
+    t_certified: float = math.nan
+    """Time from opening of the first check at which the clog certificate held
+    (kernels/clog_certificate.py) [b<R>/F0]; NaN: never.  A clog that the
+    certificate ended (Protocol.clog_test = 'certified') has t_end = t_certified."""
+    steps_certified: int = -1
+    """The trial's steps (settling included) at that check; -1: never."""
+    n_left_certified: int = -1
+    """N, particles in the hopper, at that check; -1: never."""
+    arch_certified: int = -1
+    """1 if the arch of the state at that check is the final arch (same ids, same
+    order), 0 if not; -1: not compared (never held, not clogged, or ended there).
+    Set by :func:`hopper.campaign.archivable`."""
+    certified_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int32))
+    """(k,) int32: ids of the particles in the hopper at that check, where the
+    trial ran on past it; empty otherwise.  Not archived."""
+    certified_positions: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    """(k, 2) float64 [<R>]: their positions then.  Not archived."""
 
     @property
     def n_out(self) -> int:

@@ -17,6 +17,7 @@ import warp as wp
 wp.set_module_options({"enable_backward": False})
 
 from hopper.kernels.cg import REDUCE_TILE
+from hopper.kernels.clog_certificate import CERT_END, CERT_OFF, certificate_functions
 from hopper.kernels.forces import PAIRS_LISTED
 from hopper.outcomes import Status
 
@@ -35,6 +36,7 @@ REBUILD_SETTLING = 0.002
 @functools.cache
 def trial_state_kernels(scalar):
     """The state machine's struct, functions and kernel for one scalar type (wp.float64 or wp.float32)."""
+    kc = certificate_functions(scalar)
 
     @wp.struct
     class TrialUpdate:
@@ -67,6 +69,7 @@ def trial_state_kernels(scalar):
         trial_refresh_timer: wp.array(dtype=wp.float64)  # in/out: (T,) fallen since the contact refresh
         trial_refresh: wp.array(dtype=wp.int32)  # out: (T,) 1: refresh the contact list before the next step
         trial_removed: wp.array(dtype=wp.int32)  # in/out: (T,) set by a removal, cleared here
+        cert: kc.Certificate  # the certified clog test (kernels/clog_certificate.py); mode CERT_OFF: none
 
     @wp.func
     def next_check(timer: wp.array(dtype=wp.float64), t: int, fallen: wp.float64, every: wp.float64) -> int:
@@ -109,8 +112,9 @@ def trial_state_kernels(scalar):
     @wp.func
     def update_trial(t: int, u: TrialUpdate):
         """Trial t after a step: count it, then settle -> flow (floor removed) once
-        max |v_y| < settle_speed, flow -> drained / clogged (max metric < clog_speed)
-        / timeout, or unstable (docs/design.md#outcomes).  The settle, drain and clog tests run
+        max |v_y| < settle_speed, flow -> drained / clogged (max metric < clog_speed,
+        or, with Protocol.clog_test = 'certified', the clog certificate) / timeout,
+        or unstable (docs/design.md#outcomes).  The settle, drain and clog tests run
         only at steps whose trial_check is set when check_every > 0.  Then the
         schedules of the step to come (check_every, the 2017 contact list)."""
         status = u.trial_status[t]
@@ -136,9 +140,15 @@ def trial_state_kernels(scalar):
         else:
             tt = u.trial_time[t] + u.dt
             u.trial_time[t] = tt
+            certified = 0
+            if check != 0 and u.cert.mode != CERT_OFF:
+                certified = kc.certify(t, wp.float64(u.trial_vmax[t]), in_hopper, tt, u.trial_steps[t],
+                                       u.trial_max_time[t], wp.float64(u.clog_speed), u.cert)
             if check != 0 and in_hopper == 0:
                 status = DRAINED
             elif check != 0 and u.trial_vmax[t] < u.clog_speed:
+                status = CLOGGED
+            elif certified != 0 and u.cert.mode == CERT_END:
                 status = CLOGGED
             elif tt >= u.trial_max_time[t]:
                 status = TIMEOUT

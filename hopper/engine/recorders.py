@@ -8,6 +8,7 @@ from typing import Sequence
 
 import numpy as np
 
+from hopper import certificate
 from hopper.config import ConfigError
 from hopper.engine.state import BatchState, TrialSpec
 
@@ -53,10 +54,11 @@ class FrameRecorder:
 
 
 ADDED_STATE = frozenset({"pairs", "pair_count", "trial_check", "trial_check_timer", "trial_rebuild_timer",
-                         "trial_refresh_timer", "trial_refresh", "trial_removed"})  # fmt: skip
+                         "trial_refresh_timer", "trial_refresh", "trial_removed", *certificate.STATE_ARRAYS})  # fmt: skip
 """Evolving arrays that checkpoints written before them lack: used only by the
 2017-code options (Physics.pair_list, Protocol.check_every), which those
-checkpoints' configurations cannot have, so their fresh values are right."""
+checkpoints' configurations cannot have, so their fresh values are right; and
+the clog certificate's, whose fresh window only starts its watch afresh."""
 
 
 def checkpoint(state: BatchState, specs: Sequence[TrialSpec], radii: np.ndarray, listed_pairs: bool) -> dict[str, np.ndarray]:

@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 
+from hopper import certificate
 from hopper.kernels.step_end import CHATTER, CHATTER_STEPS
 from hopper.outcomes import STATUS_NAMES, Status, TrialResult
 
@@ -54,8 +55,9 @@ def results_at_slots(sim: "Simulation", slots: Sequence[int]) -> list[TrialResul
     exit_time = st.exit_time.numpy().reshape(st.T, N)
     cause = sim.context.end.trial_unstable.numpy()
     num = sim.config.numerics
+    certified = certificate.result_fields(st, slots, steps)
     out = []
-    for k in slots:
+    for k, cert in zip(slots, certified):
         trial = int(sim.origin[k])
         spec = sim.trials[trial]
         code = int(status[k])
@@ -87,6 +89,7 @@ def results_at_slots(sim: "Simulation", slots: Sequence[int]) -> list[TrialResul
                 message=message,
                 frames=sim.frames.frames(trial, N),
                 frame_steps=sim.frames.steps(trial),
+                **cert,
             )
         )
     return out

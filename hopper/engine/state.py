@@ -17,6 +17,7 @@ from typing import Sequence
 import numpy as np
 import warp as wp
 
+from hopper import certificate
 from hopper.config import SimConfig
 from hopper.kernels.forces import force_functions
 from hopper.outcomes import Status
@@ -83,6 +84,9 @@ class BatchState:
         trial_rebuild_timer, trial_refresh_timer: float64 [<R> fallen], the 2017
             code's list timers; trial_refresh: int32, 1: refresh the contact list
             before the coming step; trial_removed: int32, 1 after a removal.
+
+    The clog certificate's window and record (hopper/certificate.py
+    STATE_ARRAYS; kernels/clog_certificate.py Certificate documents each).
     """
 
     EVOLVING = (
@@ -90,6 +94,7 @@ class BatchState:
         "trial_status", "trial_running", "trial_floor", "trial_time", "trial_settle_time",
         "trial_steps", "trial_evals", "trial_cg_iters", "trial_cg_fail", "trial_remaining",
         "trial_check", "trial_check_timer", "trial_rebuild_timer", "trial_refresh_timer", "trial_refresh", "trial_removed",
+        *certificate.STATE_ARRAYS,
     )  # fmt: skip
     """The arrays that a rolled-back chunk restores and a checkpoint saves."""
 
@@ -163,6 +168,7 @@ class BatchState:
         self.trial_remaining = const(np.full(T, self.N, np.int32), wp.int32)
         self.trial_max_time = const([cfg.protocol.resolved_max_time(x) for x in g], wp.float64)
         self.trial_max_settle = const([cfg.protocol.resolved_max_settle_time(x) for x in g], wp.float64)
+        certificate.allocate(self, self._vec2, self._device)
 
     def snapshot(self, into: dict | None = None) -> dict:
         """Copies of the evolving arrays; into: the buffers of an earlier snapshot

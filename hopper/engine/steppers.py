@@ -21,6 +21,7 @@ from typing import Callable
 
 import warp as wp
 
+from hopper import certificate
 from hopper.config import SimConfig, Tuning
 from hopper.engine.neighbors import NeighborList
 from hopper.engine.state import BatchState
@@ -247,6 +248,7 @@ def trial_update_args(ctx: StepContext):
         setattr(u, name, getattr(st, name))
     for name in ("trial_vmax", "trial_vymax", "trial_in_hopper", "trial_unstable"):
         setattr(u, name, getattr(ctx.end, name))
+    u.cert = certificate.struct(st, ctx.config, S)
     return u
 
 
