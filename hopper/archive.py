@@ -48,15 +48,16 @@ from hopper.outcomes import CLOGGED, DRAINED, TIMEOUT, UNSTABLE, TrialResult
 from hopper.scene import initial_state
 from hopper.seeds import SeedCoverage, leading_mask, seed_coverage
 
-SCHEMA_VERSION = (1, 2)
+SCHEMA_VERSION = (1, 3)
 """(major, minor) of the layout written here.  Readers refuse another major
 version; a newer minor version only adds to the layout and reads fine.
 1.1 added the frames (:data:`FRAME_COLUMNS`, ``/particles/frames``); 1.2 the
 frames as H5MD time series (:data:`TRAJECTORY_COLUMNS`, ``/particles/trial_<k>``),
 which is where it writes new trials' frames (their 1.1 columns say: no frames, so
-a 1.1 reader reads a 1.2 file, without its trajectories).  An older file reads as
-if its trials had no frames of the newer layouts, and the first append to it
-upgrades it to 1.2."""
+a 1.1 reader reads a 1.2 file, without its trajectories); 1.3 the clog
+certificate's record (:data:`CERTIFICATE_COLUMNS`).  An older file reads as if its
+trials had no frames of the newer layouts and no certificate record, and the
+first append to it upgrades it to 1.3."""
 
 H5MD_VERSION = (1, 1)
 
@@ -111,6 +112,22 @@ TRAJECTORY_COLUMNS: dict[str, tuple[str, str]] = {
 }
 """Per-trial columns of ``/trials`` added by schema 1.2 (frames as H5MD time
 series): name -> (dtype, description).  Reading an older file fills them with 0."""
+
+CERTIFICATE_COLUMNS: dict[str, tuple[str, str]] = {
+    "t_certified": ("<f8", "time from opening of the first check at which the clog certificate held "
+                           "(kernels/clog_certificate.py) [b<R>/F0]; NaN: never"),
+    "steps_certified": ("<i8", "the trial's steps (settling included) at that check; -1: never"),
+    "n_left_certified": ("<i4", "N, particles in the hopper, at that check; -1: never"),
+    "arch_certified": ("<i4", "1: the arch of the state at that check is the final arch, 0: it is not; "
+                              "-1: not compared (never held, not clogged, or the trial ended there)"),
+}
+"""Per-trial columns of ``/trials`` added by schema 1.3: where the clog certificate
+held first (a trial with ``protocol.clog_test = "threshold"`` runs on past it, so
+these validate the certificate on it).  Reading an older file fills them with
+:data:`CERTIFICATE_UNSET` (its trials did not record it)."""
+
+CERTIFICATE_UNSET = {"t_certified": math.nan, "steps_certified": -1, "n_left_certified": -1, "arch_certified": -1}
+"""The value of each certificate column for a trial that did not record it."""
 
 TRAJECTORY_PREFIX = "particles/trial_"
 """Trial k's H5MD particles group is ``TRAJECTORY_PREFIX + f"{k:06d}"``."""
@@ -172,7 +189,7 @@ _RAGGED = (
             "configuration and seed when archived)", gate_column="n_frames", since_minor=1),
 )
 _RAGGED_BY_PATH = {spec.path: spec for spec in _RAGGED}
-_COLUMNS = {**TRIAL_COLUMNS, **INDEX_COLUMNS, **FRAME_COLUMNS, **TRAJECTORY_COLUMNS}
+_COLUMNS = {**TRIAL_COLUMNS, **INDEX_COLUMNS, **FRAME_COLUMNS, **TRAJECTORY_COLUMNS, **CERTIFICATE_COLUMNS}
 """Every /trials column this hopper writes."""
 _FRAME_RADII = "particles/frames/radius"
 _PARTICLE_GROUPS = ("particles/final", "particles/arch", "particles/frames")
@@ -222,7 +239,8 @@ class Campaign:
         trials: the per-trial table, one 1-D array of length ``n_trials`` per
             column (:data:`TRIAL_COLUMNS`, :data:`INDEX_COLUMNS`,
             :data:`FRAME_COLUMNS` (all 0 for a schema 1.0 file),
-            :data:`TRAJECTORY_COLUMNS` (all 0 before 1.2) and any column a newer
+            :data:`TRAJECTORY_COLUMNS` (all 0 before 1.2), :data:`CERTIFICATE_COLUMNS`
+            (:data:`CERTIFICATE_UNSET` before 1.3) and any column a newer
             minor version added); ``outcome`` is decoded to str (``<U8``).
             Here ``n_frames`` counts the trial's frames in either layout (on
             disk, ``/trials/n_frames`` counts those of the 1.1 layout only).
@@ -382,6 +400,10 @@ class Campaign:
             arch_ids=self.arch_ids(k),
             frames=frames,
             frame_steps=frame_steps,
+            t_certified=float(t["t_certified"][k]),
+            steps_certified=int(t["steps_certified"][k]),
+            n_left_certified=int(t["n_left_certified"][k]),
+            arch_certified=int(t["arch_certified"][k]),
         )
 
     def seed_coverage(self) -> list[SeedCoverage]:
@@ -545,7 +567,7 @@ def _read(f: h5py.File, path: str) -> Campaign:
     if "config_json" not in hopper.attrs:
         raise ArchiveError(f"archive {path} is missing the required attribute /hopper config_json")
     required_columns = (*TRIAL_COLUMNS, *INDEX_COLUMNS, *(FRAME_COLUMNS if minor >= 1 else ()),
-                        *(TRAJECTORY_COLUMNS if minor >= 2 else ()))
+                        *(TRAJECTORY_COLUMNS if minor >= 2 else ()), *(CERTIFICATE_COLUMNS if minor >= 3 else ()))
     for name in required_columns:
         if not isinstance(f["trials"].get(name), h5py.Dataset):
             raise ArchiveError(f"archive {path} is missing the required dataset /trials/{name}")
@@ -569,9 +591,10 @@ def _read(f: h5py.File, path: str) -> Campaign:
         raise ArchiveError(f"archive {path} is inconsistent: /trials columns differ in length")
     trials["outcome"] = trials["outcome"].astype("U8")
     n_trials = lengths.pop()
-    older = {**(FRAME_COLUMNS if minor < 1 else {}), **(TRAJECTORY_COLUMNS if minor < 2 else {})}
-    for name, (dtype, _) in older.items():  # frames of a layout the file predates: none
-        trials[name] = np.zeros(n_trials, dtype=dtype)
+    older = {**(FRAME_COLUMNS if minor < 1 else {}), **(TRAJECTORY_COLUMNS if minor < 2 else {}),
+             **(CERTIFICATE_COLUMNS if minor < 3 else {})}  # fmt: skip
+    for name, (dtype, _) in older.items():  # frames of a layout the file predates: none; no certificate record
+        trials[name] = np.full(n_trials, CERTIFICATE_UNSET.get(name, 0), dtype=dtype)
 
     n_particles = config.scene.n_particles
     ragged: dict[str, np.ndarray] = {}
@@ -872,11 +895,12 @@ def _create_layout(f: h5py.File, config: SimConfig, provenance: dict[str, Any]) 
 def _upgrade_layout(f: h5py.File, config: SimConfig, n_trials: int, minor: int) -> None:
     """Turn a file of schema 1.``minor`` (open for writing) into the current one:
     the columns it lacks, 0 for the trials already there, and the empty datasets."""
-    added = {**(FRAME_COLUMNS if minor < 1 else {}), **(TRAJECTORY_COLUMNS if minor < 2 else {})}
+    added = {**(FRAME_COLUMNS if minor < 1 else {}), **(TRAJECTORY_COLUMNS if minor < 2 else {}),
+             **(CERTIFICATE_COLUMNS if minor < 3 else {})}  # fmt: skip
     for name, (dtype, description) in added.items():
         ds = _create_resizable(f["trials"], name, dtype, (), _TRIAL_CHUNK_ROWS)
         _set_attrs(ds, {"description": description})
-        _extend(ds, np.zeros(n_trials, dtype=dtype))
+        _extend(ds, np.full(n_trials, CERTIFICATE_UNSET.get(name, 0), dtype=dtype))
     _create_ragged(f, [spec for spec in _RAGGED if spec.since_minor > minor], config.scene.n_particles)
     f["hopper"].attrs["schema_version"] = np.array(SCHEMA_VERSION, dtype="<i4")
 
@@ -970,6 +994,7 @@ def _write_trials(
             "frames_offset": offsets["frames_offset"],
             "frame_radii_offset": offsets["frame_radii_offset"],
             "trajectory_frames": 0 if radii is None else len(r.frame_steps),
+            **{name: getattr(r, name) for name in CERTIFICATE_COLUMNS},
         }
         for name, value in row.items():
             columns[name].append(value)

@@ -19,6 +19,7 @@ from typer.testing import CliRunner
 
 import hopper.archive as archive
 from hopper.archive import (
+    CERTIFICATE_COLUMNS,
     FRAME_COLUMNS,
     INDEX_COLUMNS,
     SCHEMA_VERSION,
@@ -67,6 +68,9 @@ def make_result(rng: np.random.Generator, seed: int, w_over_d: float = 1.6, g: f
         wall_time=float(rng.uniform(0, 100)), exit_times=exit_times, final_ids=remaining,
         final_positions=rng.normal(size=(n_remaining, 2)) * 10, final_radii=rng.uniform(0.7, 1.3, n_remaining),
         arch_ids=arch,
+        # where the clog certificate held first, in a threshold run that went on (clogs only)
+        **({"t_certified": float(rng.uniform(1, 1e4)), "steps_certified": int(rng.integers(1, 10**8)),
+            "n_left_certified": n_remaining, "arch_certified": 1} if outcome == CLOGGED else {}),
     )
 
 
@@ -80,8 +84,10 @@ def two_conditions(seed: int = 0) -> list[TrialResult]:
 
 def assert_same_result(a: TrialResult, b: TrialResult) -> None:
     for name in ("seed", "w_over_d", "g", "n_particles", "outcome", "n_remaining", "n_exited", "t_end",
-                 "t_settle", "steps", "force_evals", "cg_iters", "wall_time"):
+                 "t_settle", "steps", "force_evals", "cg_iters", "wall_time", "steps_certified", "n_left_certified",
+                 "arch_certified"):
         assert getattr(a, name) == getattr(b, name), name
+    np.testing.assert_array_equal(a.t_certified, b.t_certified)  # NaN (never) == NaN here
     np.testing.assert_array_equal(a.exit_times, b.exit_times)  # NaN == NaN here
     for name in ("final_ids", "final_positions", "final_radii", "arch_ids"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
@@ -104,7 +110,7 @@ def test_round_trip_every_column_and_ragged_array(path):
     assert c.appends == [{**PROVENANCE, "n_trials": len(results), **tuning_provenance(CONFIG)}]
     assert c.creator == {"name": "hopper", "version": "0.1.0"}
     assert c.n_trials == len(results)
-    assert set(c.trials) == set(TRIAL_COLUMNS) | set(INDEX_COLUMNS) | set(FRAME_COLUMNS) | set(TRAJECTORY_COLUMNS)
+    assert set(c.trials) == set(TRIAL_COLUMNS) | set(INDEX_COLUMNS) | set(FRAME_COLUMNS) | set(TRAJECTORY_COLUMNS) | set(CERTIFICATE_COLUMNS)
     assert c.trials["n_frames"].tolist() == [0] * len(results)
     for k, r in enumerate(results):
         assert_same_result(c.result(k), r)
@@ -130,7 +136,7 @@ def test_layout_readable_with_plain_h5py(path):
         # strings are fixed-length UTF-8: h5py returns bytes
         assert f["h5md/creator"].attrs["name"].decode() == "hopper"
         assert "name" in f["h5md/author"].attrs
-        assert list(f["hopper"].attrs["schema_version"]) == [1, 2] == list(SCHEMA_VERSION)
+        assert list(f["hopper"].attrs["schema_version"]) == [1, 3] == list(SCHEMA_VERSION)
         assert json.loads(f["hopper"].attrs["config_json"]) == CONFIG.to_dict()
         assert f["hopper"].attrs["scene.n_particles"] == N0
         assert f["hopper"].attrs["numerics.integrator"] == b"rk4"
@@ -262,7 +268,7 @@ def test_newer_minor_version_reads_but_is_not_appended(path):
     results = two_conditions()
     append_trials(path, CONFIG, results[:2], PROVENANCE)
     with h5py.File(path, "r+") as f:
-        f["hopper"].attrs["schema_version"] = np.array([1, 3], dtype="<i4")
+        f["hopper"].attrs["schema_version"] = np.array([1, 4], dtype="<i4")
         # what a newer minor version might add: a column, a dataset, a config field
         f["trials"]["max_overlap"] = np.array([0.01, 0.02])
         f["observables/flow_rate"] = np.arange(5.0)
@@ -270,7 +276,7 @@ def test_newer_minor_version_reads_but_is_not_appended(path):
         config["numerics"]["new_option"] = 7
         f["hopper"].attrs["config_json"] = json.dumps(config)
     c = open_archive(path)
-    assert c.schema_version == (1, 3)
+    assert c.schema_version == (1, 4)
     assert c.config == CONFIG
     np.testing.assert_array_equal(c.trials["max_overlap"], [0.01, 0.02])
     assert_same_result(c.result(1), results[1])
@@ -280,7 +286,7 @@ def test_newer_minor_version_reads_but_is_not_appended(path):
 
 @pytest.mark.parametrize("missing", ["trials/n_out", "observables/exit_times", "particles/final/position",
                                      "trials/n_frames", "particles/frames/position", "particles/frames/radius",
-                                     "trials/trajectory_frames"])
+                                     "trials/trajectory_frames", "trials/t_certified"])
 def test_missing_required_dataset(path, missing):
     append_trials(path, CONFIG, two_conditions()[:2], PROVENANCE)
     with h5py.File(path, "r+") as f:
@@ -339,7 +345,7 @@ def test_round_trip_with_and_without_frames(path):
     append_trials(path, CONFIG, results[:3], PROVENANCE)
     append_trials(path, CONFIG, results[3:], PROVENANCE)  # rows (and group names) continue across appends
     c = open_archive(path)
-    assert c.schema_version == SCHEMA_VERSION == (1, 2)
+    assert c.schema_version == SCHEMA_VERSION == (1, 3)
     assert c.trials["n_frames"].tolist() == [7, 0, 1, 0, 0, 12, 0]
     assert c.trials["trajectory_frames"].tolist() == [7, 0, 1, 0, 0, 12, 0]
     for k, r in enumerate(results):
@@ -478,8 +484,8 @@ def test_appending_to_a_schema_1_1_file_upgrades_it_and_keeps_its_frames(tmp_pat
     new = with_frames(make_result(rng, 7, n_particles=12), rng, 3, config)
     append_trials(path, config, [new], PROVENANCE)
     c = open_archive(path)
-    assert c.schema_version == (1, 2)
-    assert c.appends[-1] == {**PROVENANCE, "n_trials": 1, "schema_upgrade": "1.1 -> 1.2", **tuning_provenance(config)}
+    assert c.schema_version == (1, 3)
+    assert c.appends[-1] == {**PROVENANCE, "n_trials": 1, "schema_upgrade": "1.1 -> 1.3", **tuning_provenance(config)}
     assert c.trials["n_frames"].tolist() == [4, 0, 2, 3]
     assert c.trials["trajectory_frames"].tolist() == [0, 0, 0, 3]
     for k, r in enumerate([*old, new]):
@@ -517,11 +523,16 @@ def test_inconsistent_trajectory_fails_to_open(path, damage):
         open_archive(path)
 
 
+def before_1_3(r: TrialResult) -> TrialResult:
+    """r as a file older than schema 1.3 reads it back: no certificate record."""
+    return replace(r, **archive.CERTIFICATE_UNSET)
+
+
 def make_schema_1_0(path: str) -> None:
     """Turn a file written by this hopper (no frames) into what schema 1.0 wrote."""
     with h5py.File(path, "r+") as f:
         assert f["trials/n_frames"][...].sum() == 0 and f["trials/trajectory_frames"][...].sum() == 0
-        for name in (*FRAME_COLUMNS, *TRAJECTORY_COLUMNS):
+        for name in (*FRAME_COLUMNS, *TRAJECTORY_COLUMNS, *CERTIFICATE_COLUMNS):
             del f["trials"][name]
         del f["particles/frames"]
         f["hopper"].attrs["schema_version"] = np.array([1, 0], dtype="<i4")
@@ -533,10 +544,10 @@ def test_schema_1_0_file_reads_with_empty_frames(path):
     make_schema_1_0(path)
     c = open_archive(path)
     assert c.schema_version == (1, 0)
-    assert set(c.trials) == set(TRIAL_COLUMNS) | set(INDEX_COLUMNS) | set(FRAME_COLUMNS) | set(TRAJECTORY_COLUMNS)
+    assert set(c.trials) == set(TRIAL_COLUMNS) | set(INDEX_COLUMNS) | set(FRAME_COLUMNS) | set(TRAJECTORY_COLUMNS) | set(CERTIFICATE_COLUMNS)
     assert c.trials["n_frames"].tolist() == [0] * len(results)
     for k, r in enumerate(results):
-        assert_same_result(c.result(k), r)
+        assert_same_result(c.result(k), before_1_3(r))
         assert_same_frames(c, k, r)
     assert c.result(0).frames.shape == (0, N0, 2)
     assert len(load_trials([path])["seed"]) == len(results)
@@ -552,18 +563,18 @@ def test_appending_to_a_schema_1_0_file_upgrades_it(path):
     later = [with_frames(results[3], rng, 5), results[4]]
     append_trials(path, CONFIG, later, PROVENANCE)
     c = open_archive(path)
-    assert c.schema_version == (1, 2)
+    assert c.schema_version == (1, 3)
     assert c.appends[0] == {**PROVENANCE, "n_trials": 3, **tuning_provenance(CONFIG)}
-    assert c.appends[1] == {**PROVENANCE, "n_trials": 2, "schema_upgrade": "1.0 -> 1.2", **tuning_provenance(CONFIG)}
+    assert c.appends[1] == {**PROVENANCE, "n_trials": 2, "schema_upgrade": "1.0 -> 1.3", **tuning_provenance(CONFIG)}
     assert c.trials["n_frames"].tolist() == [0, 0, 0, 5, 0]
-    for k, r in enumerate([*results[:3], *later]):
+    for k, r in enumerate([*map(before_1_3, results[:3]), *later]):
         assert_same_result(c.result(k), r)
         assert_same_frames(c, k, r)
     with h5py.File(path, "r") as f:
         assert f["trials/n_frames"].fletcher32 and f["particles/frames/position"].fletcher32
         assert f["trials/trajectory_frames"].fletcher32 and f["particles/trial_000003/position/value"].fletcher32
     last = with_frames(results[5], rng, 2)
-    append_trials(path, CONFIG, [last], PROVENANCE)  # a plain 1.2 append now
+    append_trials(path, CONFIG, [last], PROVENANCE)  # a plain 1.3 append now
     c = open_archive(path)
     assert "schema_upgrade" not in c.appends[2]
     assert c.trials["n_frames"].tolist() == [0, 0, 0, 5, 0, 2]
@@ -830,7 +841,7 @@ def test_info_command(path):
     result = CliRunner().invoke(_info_app(), ["info", path], env={"COLUMNS": "160"})
     assert result.exit_code == 0, result.output
     out = result.output
-    assert "schema 1.2" in out and "hopper 0.1.0" in out
+    assert "schema 1.3" in out and "hopper 0.1.0" in out
     assert "0123abcd" in out and "hopper sim --trials 3" in out
     assert "rk4" in out and str(N0) in out
     # per condition: trials, clogged, drained, timeout, mean n_out at clog

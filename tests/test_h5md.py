@@ -57,7 +57,7 @@ def test_frames_with_h5py_alone_follow_the_flow(archive):
     through the exit, every disk inside the box."""
     with h5py.File(archive, "r") as f:
         t = {name: ds[...] for name, ds in f["trials"].items()}
-        assert tuple(f["hopper"].attrs["schema_version"]) == (1, 2)
+        assert tuple(f["hopper"].attrs["schema_version"]) == (1, 3)
         for k in range(len(t["seed"])):
             assert t["trajectory_frames"][k] > 0 and t["n_frames"][k] == 0  # on disk: not the 1.1 layout
             g = f[f"particles/trial_{k:06d}"]

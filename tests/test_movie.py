@@ -36,7 +36,7 @@ def with_frames(tmp_path_factory):
 
 def test_sim_stores_frames(with_frames):
     c = open_archive(with_frames)
-    assert c.schema_version == (1, 2)
+    assert c.schema_version == (1, 3)
     positions, steps = c.frames(0)
     n_frames = int(c.trials["n_frames"][0])
     assert n_frames == int(c.trials["steps"][0]) // 200 > 1
