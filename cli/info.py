@@ -55,7 +55,8 @@ def render(campaign: Campaign) -> None:
         + (f" (tol {cfg.numerics.tol:g})" if cfg.numerics.solver == "exact" else ""),
     )
     config.add_row("precision", cfg.numerics.precision)
-    config.add_row("clog criterion", f"max {cfg.protocol.clog_component} / g < {cfg.protocol.clog_speed:g}")
+    config.add_row("clog criterion", f"max {cfg.protocol.clog_component} / g < {cfg.protocol.clog_speed:g}"
+                   + (", or certified sooner" if cfg.protocol.clog_test == "certified" else ""))
     max_time = cfg.protocol.max_time
     config.add_row("time budget after opening", "1e4 / g" if max_time is None else f"{max_time:g}")
     console.print(config)

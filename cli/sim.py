@@ -13,6 +13,10 @@ from rich.markup import escape
 from hopper.cli.common import TrialBar, command_line, console, err_console, fail, print_table, trial_progress, user_errors
 
 
+CLOG_TEST_HELP = ("How a clog is recognised: certified (the speeds provably only decay: the same outcome, N and arch, "
+                  "sooner) or threshold (max speed / g < protocol.clog_speed, 1e-10) [preset: certified].")
+
+
 def build_config(
     preset_name: str,
     particles: Optional[int],
@@ -26,12 +30,13 @@ def build_config(
     max_time: Optional[float],
     half_width: Optional[float],
     wall_angle: Optional[float] = None,
+    clog_test: Optional[str] = None,
 ):
     """A validated SimConfig from a preset and the options given (None: preset's)."""
     from hopper.api import make_config
 
     given = {"half_width": half_width, "wall_angle_deg": wall_angle, "dt": dt, "solver": solver,
-             "integrator": integrator, "precision": precision, "tol": tol, "max_time": max_time}
+             "integrator": integrator, "precision": precision, "tol": tol, "max_time": max_time, "clog_test": clog_test}
     return make_config(preset_name, w_over_d=w_over_d, g=g, n_particles=particles,
                        **{name: value for name, value in given.items() if value is not None})
 
@@ -86,6 +91,7 @@ def sim(
     max_time: Optional[float] = typer.Option(None, "--max-time", help="Simulated time budget after opening [1e4/g]; past it: timeout."),
     half_width: Optional[float] = typer.Option(None, "--half-width", help="Side walls at x = +-X [<R>] [default: none]."),
     wall_angle: Optional[float] = typer.Option(None, "--wall-angle", help="Slanted walls' angle from the horizontal [degrees] [34]."),
+    clog_test: Optional[str] = typer.Option(None, "--clog-test", help=CLOG_TEST_HELP),
     workers: int = typer.Option(0, "--workers", help="CPU worker processes [0: one per core]."),
     batch: Optional[int] = typer.Option(None, "--batch", help="Trials per task [cpu: 1; cuda: all, up to 4096 trials and 4e6 particles per launch]."),
     initial: Optional[Path] = typer.Option(
@@ -110,7 +116,8 @@ def sim(
     state = _initial_state(initial, particles, trials)
     if state is not None:
         particles = state.n_particles
-    cfg = build_config(preset_name, particles, w_over_d, g, dt, solver, integrator, precision, tol, max_time, half_width, wall_angle)
+    cfg = build_config(preset_name, particles, w_over_d, g, dt, solver, integrator, precision, tol, max_time, half_width, wall_angle,
+                       clog_test)
     if state is not None or opened:
         from hopper.config import validate
 

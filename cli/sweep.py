@@ -11,6 +11,7 @@ import typer
 from rich.table import Table
 
 from hopper.cli.common import TrialBar, command_line, console, err_console, fail, print_table, trial_progress, user_errors
+from hopper.cli.sim import CLOG_TEST_HELP
 
 LIST_HELP = "'a,b,c', a range 'start:stop:num' or 'start:stop:num:log'"
 
@@ -115,6 +116,7 @@ def sweep(
     max_time: Optional[str] = typer.Option(None, "--max-time", help="Simulated time budget after opening (default 1e4/g); past it: timeout."),
     half_width: Optional[str] = typer.Option(None, "--half-width", help="Side walls at x = +-X in <R> (default: none); 'none': no side walls."),
     wall_angle: Optional[str] = typer.Option(None, "--wall-angle", help="Slanted walls' angle from the horizontal in degrees (default 34)."),
+    clog_test: Optional[str] = typer.Option(None, "--clog-test", help=CLOG_TEST_HELP.replace("[preset: certified]", "(preset: certified); several: one archive each")),
     set_values: Optional[List[str]] = typer.Option(None, "--set", help="Any configuration field: section.field=VALUES, e.g. protocol.clog_speed=1e-9 (repeatable)."),
     device: str = typer.Option("cpu", "--device", "-d", help="cpu, cuda, cuda:k, or auto (each worker its GPU if it has one, else cpu)."),
     workers: int = typer.Option(0, "--workers", help="Worker processes (processes executor, Dask LocalCluster) (0: one per core)."),
@@ -141,7 +143,7 @@ def sweep(
     options = {
         "w_over_d": w_over_d, "g": g, "preset": preset_name, "particles": particles, "dt": dt, "solver": solver,
         "integrator": integrator, "precision": precision, "tol": tol, "max_time": max_time,
-        "half_width": half_width, "wall_angle": wall_angle,
+        "half_width": half_width, "wall_angle": wall_angle, "clog_test": clog_test,
     }  # fmt: skip
     spec = spec_from_options(config_file, options, set_values or [], out=out, seed=seed, trials=trials)
     n_workers = workers or os.cpu_count() or 1

@@ -107,3 +107,37 @@ def test_certified_trials_end_sooner_as_the_threshold_runs_end(preset_name, n, s
         assert b.exit_times.tobytes() == a.exit_times.tobytes()
         assert b.final_positions.tobytes() == x_cert[k, a.final_ids].tobytes()
         assert b.arch_certified == -1 and b.steps_certified == b.steps  # ended there: nothing to compare
+
+
+def test_new_runs_certify_and_recorded_configurations_keep_the_threshold():
+    """The presets certify; a configuration recorded before the field existed (a
+    committed archive) reads as the threshold run it was, and replays as one."""
+    from pathlib import Path
+
+    from hopper.archive import open_archive
+    from hopper.config import ConfigError, SimConfig, preset, validate
+
+    assert preset("paper").protocol.clog_test == preset("weeks2017").protocol.clog_test == "certified"
+    d = preset("weeks2017").to_dict()
+    del d["protocol"]["clog_test"]
+    assert SimConfig.from_dict(d).protocol.clog_test == "threshold"
+    archive = Path(__file__).resolve().parent.parent / "archive" / "cpu_N100_narrow_exit.h5"
+    campaign = open_archive(archive)
+    assert "clog_test" not in campaign.config_json and campaign.config.protocol.clog_test == "threshold"
+    with pytest.raises(ConfigError, match="unknown clog test 'never'"):
+        validate(SimConfig.from_dict({**d, "protocol": {**d["protocol"], "clog_test": "never"}}))
+
+
+def test_the_cli_takes_the_clog_test_and_refuses_an_unknown_one(tmp_path):
+    from typer.testing import CliRunner
+
+    from hopper.cli.app import app
+
+    r = CliRunner().invoke(app, ["sim", "-n", "20", "--clog-test", "never", "--out", str(tmp_path / "x.h5")])
+    assert r.exit_code != 0 and "unknown clog test 'never'" in r.output
+    r = CliRunner().invoke(app, ["sweep", "-n", "20", "--clog-test", "threshold,never", "--dry-run", "--out", str(tmp_path / "y.h5")])
+    assert r.exit_code != 0 and "unknown clog test 'never'" in r.output
+    r = CliRunner().invoke(app, ["sweep", "-n", "20", "--clog-test", "threshold,certified", "--dry-run",
+                                 "--out", str(tmp_path / "z.h5")], env={"COLUMNS": "200"})
+    assert r.exit_code == 0, r.output
+    assert "z_clog_test-threshold.h5" in r.output and "z_clog_test-certified.h5" in r.output

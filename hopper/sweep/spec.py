@@ -84,6 +84,7 @@ CLI_FIELDS = {
     "precision": "numerics.precision",
     "tol": "numerics.tol",
     "max_time": "protocol.max_time",
+    "clog_test": "protocol.clog_test",
 }
 """`hopper sweep` option (python name) -> configuration field."""
 
