@@ -131,8 +131,8 @@ class Protocol:
     """How a clog is recognised: 'threshold', max metric / g < clog_speed at a check;
     'certified', that or, earlier, the certificate of kernels/clog_certificate.py
     (the metric fell geometrically, at one rate, below 1e-6, and no particle can
-    still exit or move by 1e-3 of its radius): the same outcome, N and arch, four
-    decades of decay sooner (docs/design.md#outcomes).  The presets, and so every
+    still exit or move by 1e-3 of its radius): the same outcome, N and arch, the
+    last three to four decades of the decay sooner (docs/design.md#certified-clogs).  The presets, and so every
     new run of the CLI and the API, use 'certified'; this default is for
     configurations recorded before the field existed, which used the threshold."""
     check_every: float | None = None

@@ -7,10 +7,13 @@ relaxes towards a stable equilibrium x*, and there the dynamics are linear:
 
     (C + b L) dx/dt = -K (x - x*),  so  v(t) = sum_k a_k u_k exp(-lambda_k t),
 
-with K the Hessian of the (conservative) contact, wall and gravity energy and
-C + b L the SPD friction matrix (kernels/stage.py): M^-1 K has real eigenvalues
-lambda_k >= 0, and the speeds decay as a sum of exponentials, at the slowest
-rate lambda_min once the faster modes have died out.  The last four decades of that
+with K the Hessian of the (conservative) contact, wall and gravity energy, positive
+semi-definite at a stable equilibrium, and M = C + b L the SPD friction matrix
+(kernels/stage.py): M^-1 K has real eigenvalues lambda_k >= 0, and the speeds
+decay as a sum of exponentials, at the slowest rate lambda_min once the faster
+modes have died out.  (The lagged solver's Jacobi sweep and the RK4 step are
+other linear maps with the same fixed point; their decay is again a sum of
+geometric sequences.)  The last four decades of that
 decay, from 1e-6 g to 1e-10 g, cost most of a clogged trial's steps and change
 nothing the trial records.  The certificate ends the trial at the first check at
 which all of these hold (each bounds one way the rest of the run could change
@@ -26,8 +29,9 @@ the outcome):
    decay rates of the window's two halves (a decade each) agree within
    CERT_STEADY = 10 %: one exponential, the slowest mode of the linearised
    dynamics, carries the decay (a mix of modes decays faster early than late; a
-   plateau or a rise resets the window; an approach to a saddle, which would
-   unclog, slows down and fails the comparison).
+   plateau or a rise resets the window; the approach to a saddle, the way a clog
+   could still break, slows as its unstable mode takes over: a slower second
+   half, then a rise).
 3. **Nothing left to move.**  With the rate taken as CERT_RATE_SAFETY = 1/2 of the
    slower half's (lambda = min(r_a, r_b) / 2: a decay twice as slow as measured),
    each particle i still in the hopper can move at most s_i / lambda further

@@ -59,7 +59,8 @@ def test_two_overlapping_particles_separate_as_the_two_body_ode():
 
 @pytest.mark.slow
 def test_clogged_configuration_is_in_force_balance():
-    cfg = config(40, solver="exact", half_width=8.0)
+    # the 1e-10 threshold: the certified test ends a clog at speeds up to 1e-6 g
+    cfg = config(40, solver="exact", half_width=8.0, clog_test="threshold")
     sim = constructed_from_seed(cfg, w_over_d=0.6, g=0.05)
     (res,) = sim.run()
     assert res.outcome == "clogged"
