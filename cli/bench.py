@@ -12,7 +12,8 @@ from hopper.cli.common import command_line, console, fail, user_errors
 
 bench_app = typer.Typer(
     help="Benchmarks: particle-steps per second, speed against accuracy, the device suite, movie rendering.",
-    no_args_is_help=True, rich_markup_mode=None,
+    no_args_is_help=True,
+    rich_markup_mode=None,
 )
 
 
@@ -120,12 +121,19 @@ def accuracy(
     seeds: int = typer.Option(16, "--seeds", help="Seeds of the campaign (statistics); 0: no campaign."),
     trajectory_seeds: int = typer.Option(4, "--trajectory-seeds", help="Seeds of the trajectory comparison."),
     trajectory_time: float = typer.Option(100.0, "--trajectory-time", help="Length of the compared trajectory [b<R>/F0]."),
-    methods: str = typer.Option("", "--methods", "-m",
-                                help="Comma-separated integrator:dt[:solver[:tol[:precision]]] (e.g. rk4:0.1,rk4:0.1:lagged,implicit:1); "
-                                     "empty: the built-in set."),  # fmt: skip
-    campaign_methods: str = typer.Option("", "--campaign-methods",
-                                         help="Which methods also run the campaign: 'all', or a list like --methods; "
-                                              "empty: all of --methods if given, else a key subset of the built-in set."),  # fmt: skip
+    methods: str = typer.Option(
+        "",
+        "--methods",
+        "-m",
+        help="Comma-separated integrator:dt[:solver[:tol[:precision]]] (e.g. rk4:0.1,rk4:0.1:lagged,implicit:1); "
+        "empty: the built-in set.",
+    ),  # fmt: skip
+    campaign_methods: str = typer.Option(
+        "",
+        "--campaign-methods",
+        help="Which methods also run the campaign: 'all', or a list like --methods; "
+        "empty: all of --methods if given, else a key subset of the built-in set.",
+    ),  # fmt: skip
     reference: str = typer.Option("rk4:0.00625:exact:1e-12", "--reference", help="Reference of the trajectory error."),
     campaign_reference: str = typer.Option("rk4:0.05:exact:1e-10", "--campaign-reference", help="Reference of the statistics."),
     max_time: float = typer.Option(30000.0, "--max-time", help="Simulated time budget per trial after opening."),
@@ -173,6 +181,7 @@ def accuracy(
     report = accuracy_suite(setting, method_list, Method.parse(reference), Method.parse(campaign_reference),
                             workers or os.cpu_count() or 1, lambda line: console.print(line, highlight=False), camp_list)  # fmt: skip
     json_path, png_path = write_accuracy_report(report, out, git_commit(), dev.name)
+
     def fmt(x, spec):
         return "-" if x is None or not math.isfinite(x) else format(x, spec)
 
@@ -183,7 +192,7 @@ def accuracy(
     for r in report["rows"]:
         t, c = r["trajectory"], r.get("campaign", {})
         err = fmt(t.get("max_error"), ".2e") if t["status"] == "ok" else t["status"]
-        mark = ("*" if t.get("pareto_wall") or t.get("pareto_evals") else " ")
+        mark = "*" if t.get("pareto_wall") or t.get("pareto_evals") else " "
         line = f"{r['label']:<31} {err:>9}{mark}{t['wall_s']:>7.2f} {t['force_evals']:>8} {t['sweeps']:>9} |"
         if "statistics" in c:
             st, cmp = c["statistics"], c["comparison"]
@@ -243,11 +252,21 @@ def stability(
             doc["convergence"] += [c, e]
             table.add_row(integ, solver, " ".join(f"{x:.2e}" for x in c["errors"]), f"{c['slope']:.2f}", f"{e['slope']:.2f}")
     console.print(table)
-    stab = stability_table(n=particles, g=g, steps=steps, progress=lambda row: console.print(f"{row['integrator']} {row['solver']}: done"))
+    stab = stability_table(
+        n=particles, g=g, steps=steps, progress=lambda row: console.print(f"{row['integrator']} {row['solver']}: done")
+    )
     doc["stability"] = stab
     table = Table(title=f"largest stable dt: settled pile (N={particles}, g={g:g}, lambda={stab['pile']['rate']:.3f}) "
                         f"and a lone R=0.7 disk on the floor (lambda={stab['lone']['rate']:.3f})")  # fmt: skip
-    for col in ("method", "pile: linear", "pile: stable", "pile: engine stops", "lone: linear", "lone: stable", "lone: engine stops"):
+    for col in (
+        "method",
+        "pile: linear",
+        "pile: stable",
+        "pile: engine stops",
+        "lone: linear",
+        "lone: stable",
+        "lone: engine stops",
+    ):
         table.add_column(col, justify="right")
 
     def f(x):
@@ -279,7 +298,9 @@ def trials_(
     w_over_d: str = typer.Option("1.6", "--w-over-d", "-w", help="Comma-separated w/d, one trial each."),
     repeat: int = typer.Option(1, "--repeat", help="Repeat the w/d list this many times (e.g. 1024 trials of one w/d)."),
     g: float = typer.Option(1e-2, "--g", "-g", help="Gravity g/F0."),
-    max_steps: Optional[int] = typer.Option(None, "--max-steps", help="Stop the batch after this many steps [at the trials' end]."),
+    max_steps: Optional[int] = typer.Option(
+        None, "--max-steps", help="Stop the batch after this many steps [at the trials' end]."
+    ),
     chunk_reach: Optional[float] = typer.Option(None, "--chunk-reach", help="Tuning.chunk_reach for this run [0.3]."),
     out: Path = typer.Option(Path("bench"), "--out", "-o", help="Folder for bench_trials.json."),
 ) -> None:
@@ -316,8 +337,12 @@ def trials_(
 @user_errors
 def suite(
     device: str = typer.Option("cuda", "--device", "-d", help="cuda or cuda:k (cpu: a smoke run, CUDA comparisons skipped)."),
-    out: Path = typer.Option(Path("bench/gpu_suite.json"), "--out", "-o",
-                             help="The report (JSON, rewritten after every section); bench_speed.json/.png beside it."),  # fmt: skip
+    out: Path = typer.Option(
+        Path("bench/gpu_suite.json"),
+        "--out",
+        "-o",
+        help="The report (JSON, rewritten after every section); bench_speed.json/.png beside it.",
+    ),  # fmt: skip
     size: str = typer.Option("full", "--size", help="full, quick (no N = 80,000 in bench_speed) or tiny (seconds, on the CPU)."),
     only: str = typer.Option("", "--only", help="Comma-separated sections to run (default: all)."),
 ) -> None:
@@ -338,6 +363,8 @@ def suite(
     console.print(f"wrote {out}")
     if failed:
         raise fail(f"section(s) failed: {', '.join(failed)} (tracebacks in {out})", code=1)
+
+
 @bench_app.command("peers")
 @user_errors
 def peers(
@@ -391,7 +418,9 @@ def peers(
     console.print(table)
     acc = report["accuracy"]
     ref = acc["reference"]
-    table = Table(title=f"max |x - x_ref| at t = {t_end:g}; x_ref: hopper RK4 dt = {ref['dt']:g} (own error ~{ref['error_estimate']:.1e})")
+    table = Table(
+        title=f"max |x - x_ref| at t = {t_end:g}; x_ref: hopper RK4 dt = {ref['dt']:g} (own error ~{ref['error_estimate']:.1e})"
+    )
     for col in ("engine", "method", "dt", "evals", "error", "wall s", "to hopper euler"):
         table.add_column(col, justify="right")
     for r in acc["rows"]:
@@ -403,6 +432,8 @@ def peers(
     for path in (json_out, png_out):
         if path is not None:
             console.print(f"wrote {path}")
+
+
 @bench_app.command("movie")
 @user_errors
 def movie(

@@ -16,7 +16,9 @@ from hopper.cli.common import console, err_console, fail
 def claims(
     spec: Path = typer.Argument(Path("archive/claims.toml"), help="The claims file (TOML): campaigns and claims."),
     out: Path = typer.Option(Path("docs"), "--out", "-o", help="Folder for reproduction.md, claims.json and figures/claims/."),
-    check: bool = typer.Option(False, "--check", help="Write nothing: recompute and exit 1 if the files in OUT disagree with the archives."),
+    check: bool = typer.Option(
+        False, "--check", help="Write nothing: recompute and exit 1 if the files in OUT disagree with the archives."
+    ),
 ) -> None:
     """Recompute every claim from its archives; write the page (one table, a paragraph and a
     figure per claim) and claims.json, or with --check compare them."""

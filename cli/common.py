@@ -116,8 +116,15 @@ def trial_progress():
     if err_console.is_terminal:
         from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-        columns = (TextColumn("[bold]{task.description}"), BarColumn(bar_width=20), TextColumn("{task.fields[count]}"),
-                   TextColumn("{task.fields[running]}"), TimeElapsedColumn(), TextColumn("eta"), TimeRemainingColumn())
+        columns = (
+            TextColumn("[bold]{task.description}"),
+            BarColumn(bar_width=20),
+            TextColumn("{task.fields[count]}"),
+            TextColumn("{task.fields[running]}"),
+            TimeElapsedColumn(),
+            TextColumn("eta"),
+            TimeRemainingColumn(),
+        )
         return Progress(*columns, console=err_console, transient=False)
     return LogProgress(err_console)
 
@@ -160,8 +167,12 @@ class TrialBar:
         if len(flowing) < len(self.running):
             parts.append(f"{len(self.running) - len(flowing)} settling")
         partial = sum(n / n0 for n, n0 in flowing if n0)
-        self.progress.update(self.task, completed=min(self.total, self.done + partial),
-                             count=f"{self.done}/{self.total} trials", running=", ".join(parts))
+        self.progress.update(
+            self.task,
+            completed=min(self.total, self.done + partial),
+            count=f"{self.done}/{self.total} trials",
+            running=", ".join(parts),
+        )
 
 
 class frame_progress:
@@ -203,17 +214,25 @@ def warn_seed_holes(paths, leading_seeds: bool) -> None:
         name = getattr(path, "name", str(path))
         if leading_seeds:
             kept, held = sum(c.leading for c in coverage), sum(c.held for c in coverage)
-            err_console.print(f"[yellow]note:[/] {name}: --leading-seeds keeps {kept} of the {held} trials of its "
-                              f"{len(coverage)} condition(s) with holes in their seeds", highlight=False, soft_wrap=True)
+            err_console.print(
+                f"[yellow]note:[/] {name}: --leading-seeds keeps {kept} of the {held} trials of its "
+                f"{len(coverage)} condition(s) with holes in their seeds",
+                highlight=False,
+                soft_wrap=True,
+            )
             continue
-        shown = ", ".join(f"w/d {c.w_over_d:g} g {c.g:g} (k = 0 .. {c.held + c.missing - 1}: {c.missing} missing, "
-                          f"0 .. {c.leading - 1} complete)" for c in coverage[:3])
+        shown = ", ".join(
+            f"w/d {c.w_over_d:g} g {c.g:g} (k = 0 .. {c.held + c.missing - 1}: {c.missing} missing, "
+            f"0 .. {c.leading - 1} complete)"
+            for c in coverage[:3]
+        )
         more = f" and {len(coverage) - 3} more" if len(coverage) > 3 else ""
         err_console.print(
             f"[yellow]warning:[/] {name}: holes in the seed sequence at {shown}{more}. Trials still running when a "
             "launch stopped are missing, so the held ones over-represent quick outcomes (or the missing were stopped "
             "as unstable): finish with `hopper sweep --resume`, or analyse with --leading-seeds",
-            highlight=False, soft_wrap=True,
+            highlight=False,
+            soft_wrap=True,
         )
 
 

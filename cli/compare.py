@@ -32,13 +32,16 @@ def compare(
         raise fail(str(exc)) from None
     c = compare_campaigns(a, b)
     if not any(r.trials_a and r.trials_b for r in c.conditions):
+
         def held(side: str) -> str:
             conds = sorted({(r.w_over_d, r.g, r.n_particles) for r in c.conditions if getattr(r, f"trials_{side}")})
             shown = ", ".join(f"w/d={w:g} g={g:g} N={n}" for w, g, n in conds[:3]) or "no trials"
             return shown + (f" and {len(conds) - 3} more" if len(conds) > 3 else "")
 
-        raise fail(f"{first} and {second} share no condition (w/d, g, N), so there is nothing to compare: "
-                   f"A holds {held('a')}; B holds {held('b')}")
+        raise fail(
+            f"{first} and {second} share no condition (w/d, g, N), so there is nothing to compare: "
+            f"A holds {held('a')}; B holds {held('b')}"
+        )
     if as_json:
         rows = [dict(vars(r), p_clog_a=r.p_clog_a, p_clog_b=r.p_clog_b) for r in c.conditions]
         body = {k: v for k, v in vars(c).items() if k != "conditions"}

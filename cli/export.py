@@ -14,7 +14,9 @@ def export(
     file: Path = typer.Argument(..., help="Campaign archive (.h5)."),
     trial: int = typer.Option(..., "--trial", "-k", help="Trial index, 0 to n_trials - 1 (see hopper info)."),
     fmt: Optional[str] = typer.Option(
-        None, "--format", "-f",
+        None,
+        "--format",
+        "-f",
         help="gsd (HOOMD-blue's format; OVITO reads it; needs the gsd package) or xyz (extended XYZ; OVITO, ASE) "
         "[default: from --out's suffix, else gsd].",
     ),
@@ -33,8 +35,11 @@ def export(
         written = export_trial(file, trial, target, format_of(target, fmt))
     except (ArchiveError, ExportError) as exc:
         raise fail(str(exc)) from None
-    console.print(f"wrote {written.path}: {written.n_frames} frames of up to {written.n_particles} particles "
-                  f"({written.format})", highlight=False, soft_wrap=True)
+    console.print(
+        f"wrote {written.path}: {written.n_frames} frames of up to {written.n_particles} particles ({written.format})",
+        highlight=False,
+        soft_wrap=True,
+    )
 
 
 def register(app: typer.Typer) -> None:

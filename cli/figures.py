@@ -17,15 +17,24 @@ FORMATS = ("png", "pdf", "svg")
 
 def figures(
     files: list[Path] = typer.Argument(
-        ..., help="Campaign archives (.h5); those of one base configuration make one campaign, others are drawn apart (OUT/<label>/)."
+        ...,
+        help="Campaign archives (.h5); those of one base configuration make one campaign, others are drawn apart (OUT/<label>/).",
     ),
     out: Path = typer.Option(..., "--out", "-o", help="Folder for the figures."),
     paper: bool = typer.Option(False, "--paper", help="Overlay the numbers the paper quotes (cited reference data)."),
     particles: Optional[int] = typer.Option(None, "--particles", help="Draw only trials with this N0."),
     formats: str = typer.Option("png,pdf", "--formats", help="Comma-separated: png, pdf, svg."),
     level: float = typer.Option(0.90, "--level", min=0.5, max=0.999, help="Confidence level of the Gompertz intervals."),
-    leading_seeds: bool = typer.Option(False, "--leading-seeds", help="Analyse of each condition only its trials before the first hole in its sweep's seed sequence (k = 0 .. n-1): an unbiased subset of a campaign whose launch stopped before its slow trials ended (see `hopper info`)."),
-    across_numerics: bool = typer.Option(False, "--across-numerics", help="Analyse archives that differ only in their numerics (integrator, dt, solver) as one campaign, e.g. a g-sweep run with RK4 at large g and the implicit method at small g; each (w/d, g) must come from one method."),
+    leading_seeds: bool = typer.Option(
+        False,
+        "--leading-seeds",
+        help="Analyse of each condition only its trials before the first hole in its sweep's seed sequence (k = 0 .. n-1): an unbiased subset of a campaign whose launch stopped before its slow trials ended (see `hopper info`).",
+    ),
+    across_numerics: bool = typer.Option(
+        False,
+        "--across-numerics",
+        help="Analyse archives that differ only in their numerics (integrator, dt, solver) as one campaign, e.g. a g-sweep run with RK4 at large g and the implicit method at small g; each (w/d, g) must come from one method.",
+    ),
 ) -> None:
     """Draw the paper's simulation figures 3a-b, 4a-b, 5a-b (per g), 6a-b, 7a-b and 9a of Tao, Wilson & Weeks (2021)."""
     from hopper.analysis.figures import configurations_figure, make_figures
@@ -63,7 +72,9 @@ def figures(
             drawn += 1
             names = sorted({p.stem for p in written})
             source = f" from {', '.join(Path(m).name for m in members)}" if label else ""
-            console.print(f"wrote {len(names)} figures ({', '.join(chosen)}) to {folder}{source}: {', '.join(names)}", highlight=False)
+            console.print(
+                f"wrote {len(names)} figures ({', '.join(chosen)}) to {folder}{source}: {', '.join(names)}", highlight=False
+            )
     if not drawn:
         raise fail("the data support none of the figures (see above)")
     if len(analyses) > 1:
@@ -72,7 +83,9 @@ def figures(
         except OSError as exc:
             raise fail(f"cannot write to {out}: {exc.strerror or exc}") from None
         if both:
-            console.print(f"wrote p_clog_by_configuration ({', '.join(chosen)}) to {out}: the configurations side by side", highlight=False)
+            console.print(
+                f"wrote p_clog_by_configuration ({', '.join(chosen)}) to {out}: the configurations side by side", highlight=False
+            )
 
 
 def register(app: typer.Typer) -> None:

@@ -68,17 +68,28 @@ def render(a: Analysis, show_hazard: bool, show_experiments: bool) -> None:
     from hopper.analysis.softness import simulation_delta_over_d, wall_delta_over_d
     from hopper.analysis.tables import HAZARD_WIDTH
 
-    t = _table("conditions (P_clog: Wilson 95% interval; timeouts are not decided)",
-               ["w/d", "g/F0", "N0", "δ/d", "trials", "clogged", "drained", "timeout", "P_clog", "95% CI",
-                "arch size", "arches"])
+    t = _table(
+        "conditions (P_clog: Wilson 95% interval; timeouts are not decided)",
+        ["w/d", "g/F0", "N0", "δ/d", "trials", "clogged", "drained", "timeout", "P_clog", "95% CI", "arch size", "arches"],
+    )
     for c in a.conditions:
-        t.add_row(f"{c.w_over_d:g}", f"{c.g:g}", str(c.n_particles), _f(float(simulation_delta_over_d(c.g))),
-                  str(c.trials), str(c.clogged), str(c.drained), str(c.timeout), _f(c.p_clog),
-                  _ci(c.p_low, c.p_high), _pm(c.arch_mean, c.arch_se), str(c.arch_n))
+        t.add_row(
+            f"{c.w_over_d:g}",
+            f"{c.g:g}",
+            str(c.n_particles),
+            _f(float(simulation_delta_over_d(c.g))),
+            str(c.trials),
+            str(c.clogged),
+            str(c.drained),
+            str(c.timeout),
+            _f(c.p_clog),
+            _ci(c.p_low, c.p_high),
+            _pm(c.arch_mean, c.arch_se),
+            str(c.arch_n),
+        )
     print_table(t, keep=3)
 
-    t = _table("softness δ/d per g (paper's convention 2g/F0; literal wall balance g/(2F0))",
-               ["g/F0", "δ/d = 2g/F0", "δ_wall/d"])
+    t = _table("softness δ/d per g (paper's convention 2g/F0; literal wall balance g/(2F0))", ["g/F0", "δ/d = 2g/F0", "δ_wall/d"])
     for g in sorted({c.g for c in a.conditions}):
         t.add_row(f"{g:g}", _f(float(simulation_delta_over_d(g))), _f(float(wall_delta_over_d(g))))
     print_table(t, keep=1)
@@ -108,37 +119,69 @@ def render(a: Analysis, show_hazard: bool, show_experiments: bool) -> None:
 
     fits = [r.fit for r in a.gompertz if r.fit is not None]
     level = f"{round(100 * fits[0].level)}%" if fits else ""
-    t = _table(f"Gompertz fits of n = N0 - N (censored MLE, {level} profile-likelihood intervals; "
-               "KS p-value by parametric bootstrap)",
-               ["w/d", "g/F0", "N0", "clogs", "b", f"b {level}", "h0", f"h0 {level}", "η", f"η {level}",
-                "P_clog model", "KS D", "KS p", "note"])
+    t = _table(
+        f"Gompertz fits of n = N0 - N (censored MLE, {level} profile-likelihood intervals; KS p-value by parametric bootstrap)",
+        [
+            "w/d",
+            "g/F0",
+            "N0",
+            "clogs",
+            "b",
+            f"b {level}",
+            "h0",
+            f"h0 {level}",
+            "η",
+            f"η {level}",
+            "P_clog model",
+            "KS D",
+            "KS p",
+            "note",
+        ],
+    )
     for r in a.gompertz:
         f = r.fit
         clogs = next(c.clogged for c in a.conditions if c.key == (r.w_over_d, r.g, r.n_particles))
         if f is None:
             t.add_row(f"{r.w_over_d:g}", f"{r.g:g}", str(r.n_particles), str(clogs), *["-"] * 9, r.reason)
             continue
-        t.add_row(f"{r.w_over_d:g}", f"{r.g:g}", str(r.n_particles), str(clogs), _f(f.b), _ci(*f.b_ci), _f(f.h0),
-                  _ci(*f.h0_ci), _f(f.eta), _ci(*f.eta_ci), _f(f.p_clog), _f(f.ks_d), _f(f.ks_p, 2),
-                  "b at search bound" if f.b_at_bound else "")
+        t.add_row(
+            f"{r.w_over_d:g}",
+            f"{r.g:g}",
+            str(r.n_particles),
+            str(clogs),
+            _f(f.b),
+            _ci(*f.b_ci),
+            _f(f.h0),
+            _ci(*f.h0_ci),
+            _f(f.eta),
+            _ci(*f.eta_ci),
+            _f(f.p_clog),
+            _f(f.ks_d),
+            _f(f.ks_p, 2),
+            "b at search bound" if f.b_at_bound else "",
+        )
     print_table(t, keep=3)
 
     if show_hazard:
         for key, bins in a.hazard.items():
             fit = a.gompertz_of(key)
-            t = _table(f"hazard: P(clog in the next {HAZARD_WIDTH} out | none so far), w/d = {key[0]:g}, "
-                       f"g = {key[1]:g}, N0 = {key[2]}", ["N", "at risk", "clogs", "P", "95% CI", "Gompertz"])
+            t = _table(
+                f"hazard: P(clog in the next {HAZARD_WIDTH} out | none so far), w/d = {key[0]:g}, g = {key[1]:g}, N0 = {key[2]}",
+                ["N", "at risk", "clogs", "P", "95% CI", "Gompertz"],
+            )
             for b in bins:
                 pred = float(fit.clog_probability_next(b.n_left_start, HAZARD_WIDTH)) if fit else math.nan
-                t.add_row(str(b.n_left_start), _f(b.at_risk), str(b.clogs), _f(b.probability), _ci(b.low, b.high),
-                          _f(pred))
+                t.add_row(str(b.n_left_start), _f(b.at_risk), str(b.clogs), _f(b.probability), _ci(b.low, b.high), _f(pred))
             print_table(t, keep=1)
     if show_experiments:
-        t = _table("experimental softness: Hertz δ/d under the weight m g sin θ (Table I; densities assumed)",
-                   ["particle", "θ (°)", "d (mm)", "E* (kPa)", "ρ (kg/m³)", "δ/d"])
+        t = _table(
+            "experimental softness: Hertz δ/d under the weight m g sin θ (Table I; densities assumed)",
+            ["particle", "θ (°)", "d (mm)", "E* (kPa)", "ρ (kg/m³)", "δ/d"],
+        )
         for e in a.experiments:
-            t.add_row(e.particle, f"{e.theta_deg:g}", f"{e.d_mm:g}", f"{e.E_star_kPa:g}", f"{e.density_kg_m3:g}",
-                      _f(e.delta_over_d))
+            t.add_row(
+                e.particle, f"{e.theta_deg:g}", f"{e.d_mm:g}", f"{e.E_star_kPa:g}", f"{e.density_kg_m3:g}", _f(e.delta_over_d)
+            )
         print_table(t, keep=1)
     for note in a.notes:
         console.print(f"[yellow]note:[/] {note}", highlight=False)
@@ -151,8 +194,16 @@ def fit(
     bootstrap: int = typer.Option(500, "--bootstrap", min=0, help="Bootstrap replicates for the KS p-value (0: skip)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the bootstrap."),
     level: float = typer.Option(0.90, "--level", min=0.5, max=0.999, help="Confidence level of the Gompertz intervals."),
-    leading_seeds: bool = typer.Option(False, "--leading-seeds", help="Analyse of each condition only its trials before the first hole in its sweep's seed sequence (k = 0 .. n-1): an unbiased subset of a campaign whose launch stopped before its slow trials ended (see `hopper info`)."),
-    across_numerics: bool = typer.Option(False, "--across-numerics", help="Analyse archives that differ only in their numerics (integrator, dt, solver) as one campaign, e.g. a g-sweep run with RK4 at large g and the implicit method at small g; each (w/d, g) must come from one method."),
+    leading_seeds: bool = typer.Option(
+        False,
+        "--leading-seeds",
+        help="Analyse of each condition only its trials before the first hole in its sweep's seed sequence (k = 0 .. n-1): an unbiased subset of a campaign whose launch stopped before its slow trials ended (see `hopper info`).",
+    ),
+    across_numerics: bool = typer.Option(
+        False,
+        "--across-numerics",
+        help="Analyse archives that differ only in their numerics (integrator, dt, solver) as one campaign, e.g. a g-sweep run with RK4 at large g and the implicit method at small g; each (w/d, g) must come from one method.",
+    ),
     particles: Optional[int] = typer.Option(None, "--particles", help="Analyse only trials with this N0."),
     hazard: bool = typer.Option(False, "--hazard", help="Also print the hazard tables."),
     experiments: bool = typer.Option(False, "--experiments", help="Also print the experimental softness table."),
@@ -169,8 +220,18 @@ def fit(
         groups = group_by_configuration(files, across_numerics)
         warn_seed_holes(files, leading_seeds)
         analyses = [
-            (label, fit_campaign(members, bootstrap=bootstrap, seed=seed, level=level, leading_seeds=leading_seeds,
-                                 across_numerics=across_numerics, particles=particles))
+            (
+                label,
+                fit_campaign(
+                    members,
+                    bootstrap=bootstrap,
+                    seed=seed,
+                    level=level,
+                    leading_seeds=leading_seeds,
+                    across_numerics=across_numerics,
+                    particles=particles,
+                ),
+            )
             for label, members in groups
         ]
     except (ArchiveError, AnalysisError) as exc:

@@ -55,8 +55,11 @@ def render(campaign: Campaign) -> None:
         + (f" (tol {cfg.numerics.tol:g})" if cfg.numerics.solver == "exact" else ""),
     )
     config.add_row("precision", cfg.numerics.precision)
-    config.add_row("clog criterion", f"max {cfg.protocol.clog_component} / g < {cfg.protocol.clog_speed:g}"
-                   + (", or certified sooner" if cfg.protocol.clog_test == "certified" else ""))
+    config.add_row(
+        "clog criterion",
+        f"max {cfg.protocol.clog_component} / g < {cfg.protocol.clog_speed:g}"
+        + (", or certified sooner" if cfg.protocol.clog_test == "certified" else ""),
+    )
     max_time = cfg.protocol.max_time
     config.add_row("time budget after opening", "1e4 / g" if max_time is None else f"{max_time:g}")
     console.print(config)
@@ -64,8 +67,10 @@ def render(campaign: Campaign) -> None:
     # holes in a sweep's seeds k = 0, 1, ...: trials unfinished when a launch stopped (the
     # held ones are then biased toward quick outcomes) or stopped as unstable
     coverage = {(c.w_over_d, c.g): c for c in campaign.seed_coverage()}
-    conditions = Table(title="outcomes per condition" + (" (seeds: the sweep's trials k = 0, 1, ... held)" if coverage else ""),
-                       title_justify="left")
+    conditions = Table(
+        title="outcomes per condition" + (" (seeds: the sweep's trials k = 0, 1, ... held)" if coverage else ""),
+        title_justify="left",
+    )
     headers = ["w/d", "g", "trials", "clogged", "drained", "timeout", "mean n_out at clog"]
     for header in headers + (["complete", "holes"] if coverage else []):
         conditions.add_column(header, justify="right")

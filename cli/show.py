@@ -23,7 +23,9 @@ def show(
     file: Path = typer.Argument(..., help="Campaign archive (.h5)."),
     trial: int = typer.Option(..., "--trial", "-k", help="Trial index, 0 to n_trials - 1 (see hopper info)."),
     out: Path | None = typer.Option(
-        None, "--out", "-o",
+        None,
+        "--out",
+        "-o",
         help="Output PNG or PDF (the other is written beside it); default FILESTEM_trialK.png here. "
         "With --movie: a .gif or .mp4 (needs ffmpeg); default FILESTEM_trialK.gif.",
     ),
@@ -57,7 +59,12 @@ def show(
 
 
 def show_trial(
-    campaign: Campaign, k: int, out: Path | None, movie: bool = False, forces: bool = True, fps: float = 15.0,
+    campaign: Campaign,
+    k: int,
+    out: Path | None,
+    movie: bool = False,
+    forces: bool = True,
+    fps: float = 15.0,
     stride: int = 1,
 ) -> list[Path]:
     """Render trial k of a loaded campaign; return the files written.
@@ -105,9 +112,7 @@ def _arch_rows(campaign: Campaign, k: int, ids, positions, radii, geometry) -> t
     row_of = {int(i): row for row, i in enumerate(ids)}
     missing = [int(i) for i in stored if int(i) not in row_of]
     if missing:
-        raise UserError(
-            f"{campaign.path} is inconsistent: trial {k}'s arch ids {missing} are not among its final particles"
-        )
+        raise UserError(f"{campaign.path} is inconsistent: trial {k}'s arch ids {missing} are not among its final particles")
     arch = np.array([row_of[int(i)] for i in stored], dtype=np.int64)
     if len(arch) == 0 and str(campaign.trials["outcome"][k]) == CLOGGED:
         return arch_indices(positions, radii, geometry), " (arch found now: none stored)"
@@ -142,8 +147,10 @@ def show_movie(campaign: Campaign, k: int, out: Path | None, fps: float = 15.0, 
     geometry = HopperGeometry.from_scene(cfg.scene)
     dt, t_settle = cfg.numerics.dt, float(campaign.trials["t_settle"][k])
     after_opening = steps * dt - t_settle  # [b<R>/F0]
-    labels = [f"settling, t = {step * dt:.4g}" if t <= 0.5 * dt else f"t = {t:.4g} after opening"
-              for step, t in zip(steps.tolist(), after_opening.tolist())]
+    labels = [
+        f"settling, t = {step * dt:.4g}" if t <= 0.5 * dt else f"t = {t:.4g} after opening"
+        for step, t in zip(steps.tolist(), after_opening.tolist())
+    ]
     arch, arch_from = None, None
     if str(campaign.trials["outcome"][k]) == CLOGGED:
         ids, final_positions, final_radii = campaign.final_state(k)
@@ -164,8 +171,18 @@ def show_movie(campaign: Campaign, k: int, out: Path | None, fps: float = 15.0, 
     check_output_file(target, "--out")
     try:
         with frame_progress(f"rendering {target.name}", len(steps)) as advance:
-            return render_movie(positions, campaign.frame_radii(k), geometry, target, fps=fps, labels=labels,
-                                title=title, arch_idx=arch, arch_from=arch_from, progress=advance)
+            return render_movie(
+                positions,
+                campaign.frame_radii(k),
+                geometry,
+                target,
+                fps=fps,
+                labels=labels,
+                title=title,
+                arch_idx=arch,
+                arch_from=arch_from,
+                progress=advance,
+            )
     except (ValueError, RuntimeError, OSError) as exc:
         raise UserError(f"cannot write the movie {target}: {' '.join(str(exc).split())}") from None
 

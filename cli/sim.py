@@ -13,8 +13,10 @@ from rich.markup import escape
 from hopper.cli.common import TrialBar, command_line, console, err_console, fail, print_table, trial_progress, user_errors
 
 
-CLOG_TEST_HELP = ("How a clog is recognised: certified (the speeds provably only decay: the same outcome, N and arch, "
-                  "sooner) or threshold (max speed / g < protocol.clog_speed, 1e-10) [preset: certified].")
+CLOG_TEST_HELP = (
+    "How a clog is recognised: certified (the speeds provably only decay: the same outcome, N and arch, "
+    "sooner) or threshold (max speed / g < protocol.clog_speed, 1e-10) [preset: certified]."
+)
 
 
 def build_config(
@@ -35,10 +37,24 @@ def build_config(
     """A validated SimConfig from a preset and the options given (None: preset's)."""
     from hopper.api import make_config
 
-    given = {"half_width": half_width, "wall_angle_deg": wall_angle, "dt": dt, "solver": solver,
-             "integrator": integrator, "precision": precision, "tol": tol, "max_time": max_time, "clog_test": clog_test}
-    return make_config(preset_name, w_over_d=w_over_d, g=g, n_particles=particles,
-                       **{name: value for name, value in given.items() if value is not None})
+    given = {
+        "half_width": half_width,
+        "wall_angle_deg": wall_angle,
+        "dt": dt,
+        "solver": solver,
+        "integrator": integrator,
+        "precision": precision,
+        "tol": tol,
+        "max_time": max_time,
+        "clog_test": clog_test,
+    }
+    return make_config(
+        preset_name,
+        w_over_d=w_over_d,
+        g=g,
+        n_particles=particles,
+        **{name: value for name, value in given.items() if value is not None},
+    )
 
 
 def summary_table(results, title: str):
@@ -78,30 +94,48 @@ def sim(
     g: float = typer.Option(1e-2, "--g", "-g", help="Gravity g/F0 (paper: 1e-4 to 3e-2)."),
     particles: Optional[int] = typer.Option(None, "--particles", "-n", help="Particles per trial [preset: 800]."),
     trials: int = typer.Option(1, "--trials", "-t", help="Trials to run (the next k of the condition that the archive lacks)."),
-    seed: Optional[int] = typer.Option(None, "--seed", help="Campaign seed; trial k's seed derives from it and the condition (docs/campaigns.md) [the archive's; 0 for a new one]."),
-    resume: bool = typer.Option(False, "--resume", help="--trials is the condition's total: run only the k < TRIALS the archive lacks."),
+    seed: Optional[int] = typer.Option(
+        None,
+        "--seed",
+        help="Campaign seed; trial k's seed derives from it and the condition (docs/campaigns.md) [the archive's; 0 for a new one].",
+    ),
+    resume: bool = typer.Option(
+        False, "--resume", help="--trials is the condition's total: run only the k < TRIALS the archive lacks."
+    ),
     out: Path = typer.Option(Path("campaign.h5"), "--out", "-o", help="Campaign archive (HDF5); appended to if it exists."),
     device: str = typer.Option("cpu", "--device", "-d", help="cpu, cuda or cuda:k."),
-    preset_name: str = typer.Option("paper", "--preset", help="paper (the paper's model) or weeks2017 (the 2017 reference code)."),
+    preset_name: str = typer.Option(
+        "paper", "--preset", help="paper (the paper's model) or weeks2017 (the 2017 reference code)."
+    ),
     dt: Optional[float] = typer.Option(None, "--dt", help="Time step [b<R>/F0] [preset: 0.1]."),
     solver: Optional[str] = typer.Option(None, "--solver", help="exact (CG to --tol) or lagged (one Jacobi sweep)."),
-    integrator: Optional[str] = typer.Option(None, "--integrator", help="euler, heun, rk4 or implicit (linearly implicit Euler, large dt) [preset: rk4]."),
+    integrator: Optional[str] = typer.Option(
+        None, "--integrator", help="euler, heun, rk4 or implicit (linearly implicit Euler, large dt) [preset: rk4]."
+    ),
     precision: Optional[str] = typer.Option(None, "--precision", help="float64 or float32 [float64]."),
     tol: Optional[float] = typer.Option(None, "--tol", help="Relative residual of the exact solve [1e-8]."),
-    max_time: Optional[float] = typer.Option(None, "--max-time", help="Simulated time budget after opening [1e4/g]; past it: timeout."),
+    max_time: Optional[float] = typer.Option(
+        None, "--max-time", help="Simulated time budget after opening [1e4/g]; past it: timeout."
+    ),
     half_width: Optional[float] = typer.Option(None, "--half-width", help="Side walls at x = +-X [<R>] [default: none]."),
-    wall_angle: Optional[float] = typer.Option(None, "--wall-angle", help="Slanted walls' angle from the horizontal [degrees] [34]."),
+    wall_angle: Optional[float] = typer.Option(
+        None, "--wall-angle", help="Slanted walls' angle from the horizontal [degrees] [34]."
+    ),
     clog_test: Optional[str] = typer.Option(None, "--clog-test", help=CLOG_TEST_HELP),
     workers: int = typer.Option(0, "--workers", help="CPU worker processes [0: one per core]."),
-    batch: Optional[int] = typer.Option(None, "--batch", help="Trials per task [cpu: 1; cuda: all, up to 4096 trials and 4e6 particles per launch]."),
+    batch: Optional[int] = typer.Option(
+        None, "--batch", help="Trials per task [cpu: 1; cuda: all, up to 4096 trials and 4e6 particles per launch]."
+    ),
     initial: Optional[Path] = typer.Option(
-        None, "--initial",
+        None,
+        "--initial",
         help="Start from this state (NPZ or HDF5: position (N, 2), radius (N,), optional velocity (N, 2)) "
         "instead of the seeded fill; sets --particles; one trial.",
     ),
     opened: bool = typer.Option(False, "--opened", help="Start with the exit open (no floor, no settling)."),
     save_every: Optional[int] = typer.Option(
-        None, "--save-every",
+        None,
+        "--save-every",
         help="Store every particle's position every N steps, for `hopper show --movie` and `hopper export` (default: none). "
         "Large: n_frames x N x 8 bytes per trial (before gzip), and every later append copies the whole file.",
     ),
@@ -111,13 +145,15 @@ def sim(
 
     from hopper.api import run_trials
     from hopper.outputs import check_output_file
+
     _check_options(seed, trials, batch, workers, save_every, out)
     check_output_file(out, "--out")  # before any trial runs
     state = _initial_state(initial, particles, trials)
     if state is not None:
         particles = state.n_particles
-    cfg = build_config(preset_name, particles, w_over_d, g, dt, solver, integrator, precision, tol, max_time, half_width, wall_angle,
-                       clog_test)
+    cfg = build_config(
+        preset_name, particles, w_over_d, g, dt, solver, integrator, precision, tol, max_time, half_width, wall_angle, clog_test
+    )
     if state is not None or opened:
         from hopper.config import validate
 
@@ -149,7 +185,9 @@ def sim(
     _print_run(rows, run, out)
 
 
-def _check_options(seed: Optional[int], trials: int, batch: Optional[int], workers: int, save_every: Optional[int], out: Path) -> None:
+def _check_options(
+    seed: Optional[int], trials: int, batch: Optional[int], workers: int, save_every: Optional[int], out: Path
+) -> None:
     from hopper.seeds import MAX_TRIALS
 
     if seed is not None and seed < 0:
@@ -186,10 +224,14 @@ def _print_run(rows, run, out: Path) -> None:
     print_table(summary_table(rows, f"{out.name}: this run"), keep=2)
     console.print(f"{len(rows)} trials appended to {out}")
     rate = summary.particle_steps / max(summary.wall_time, 1e-9)
-    console.print(f"{summary.particle_steps:.3g} particle-steps in {summary.wall_time:.1f} s: {rate:.3g} particle-steps/s on {prov['device_name']}")
+    console.print(
+        f"{summary.particle_steps:.3g} particle-steps in {summary.wall_time:.1f} s: {rate:.3g} particle-steps/s on {prov['device_name']}"
+    )
     if summary.failures:
         for r in summary.failures:
-            err_console.print(f"[bold red]error:[/] trial seed {r.seed} (w/d={r.w_over_d:g}, g={r.g:g}) was not archived: {r.message}")
+            err_console.print(
+                f"[bold red]error:[/] trial seed {r.seed} (w/d={r.w_over_d:g}, g={r.g:g}) was not archived: {r.message}"
+            )
         raise typer.Exit(1)
 
 

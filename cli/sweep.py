@@ -49,7 +49,9 @@ def spec_from_options(
         if key in GRID_FIELDS:
             raise SweepError(f"--set {key}: the grid is given by --{GRID_FIELDS[key].replace('_', '-')}")
         if key not in FIELD_KINDS:
-            raise SweepError(f"--set: unknown configuration field {key!r}; known: {', '.join(k for k in FIELD_KINDS if k not in GRID_FIELDS)}")
+            raise SweepError(
+                f"--set: unknown configuration field {key!r}; known: {', '.join(k for k in FIELD_KINDS if k not in GRID_FIELDS)}"
+            )
         settings[key] = parse_values(text, FIELD_KINDS[key], f"--set {key}")
     given["settings"] = settings
     return build_spec(**given)
@@ -61,7 +63,14 @@ def _plan_table(spec, outcomes) -> Table:
         table.add_column(col, justify="left" if col in ("archive", "axes") else "right")
     for o in outcomes:
         axes = ", ".join(f"{k}={v}" for k, v in o.plan.axis_values.items()) or "-"
-        table.add_row(str(o.plan.path), axes, str(len(o.plan.conditions)), str(o.planned), str(o.present_before), str(o.planned - o.present_before))
+        table.add_row(
+            str(o.plan.path),
+            axes,
+            str(len(o.plan.conditions)),
+            str(o.planned),
+            str(o.present_before),
+            str(o.planned - o.present_before),
+        )
     return table
 
 
@@ -74,8 +83,15 @@ def _archive_rows(outcome, spec):
     rows = []
     for k, key in enumerate(zip(trials["w_over_d"].tolist(), trials["g"].tolist(), trials["seed"].tolist())):
         if key in planned:
-            rows.append(SimpleNamespace(w_over_d=key[0], g=key[1], outcome=str(trials["outcome"][k]),
-                                        n_out=int(trials["n_out"][k]), wall_time=float(trials["wall_time"][k])))
+            rows.append(
+                SimpleNamespace(
+                    w_over_d=key[0],
+                    g=key[1],
+                    outcome=str(trials["outcome"][k]),
+                    n_out=int(trials["n_out"][k]),
+                    wall_time=float(trials["wall_time"][k]),
+                )
+            )
     return rows
 
 
@@ -98,32 +114,74 @@ def _warn_feasibility(plans, trials: int, device: str, workers: int, batch: Opti
 
 @user_errors
 def sweep(
-    config_file: Optional[Path] = typer.Option(None, "--config", "-c", help="TOML sweep file (see docs/campaigns.md); options given here override it."),
+    config_file: Optional[Path] = typer.Option(
+        None, "--config", "-c", help="TOML sweep file (see docs/campaigns.md); options given here override it."
+    ),
     w_over_d: Optional[str] = typer.Option(None, "--w-over-d", "-w", help=f"Exit widths w/d: {LIST_HELP} (default 1.6)."),
     g: Optional[str] = typer.Option(None, "--g", "-g", help=f"Gravities g/F0: {LIST_HELP} (default 0.01)."),
     trials: Optional[int] = typer.Option(None, "--trials", "-t", help="Trials per condition (default 1)."),
-    seed: Optional[int] = typer.Option(None, "--seed", help="Campaign seed; each trial's seed derives from it and its condition (docs/campaigns.md) (default 0)."),
-    out: Optional[str] = typer.Option(None, "--out", "-o", help="Campaign archive (default sweep.h5); with archive axes one file per value, e.g. sweep_N800.h5."),
-    resume: bool = typer.Option(False, "--resume", help="Continue the sweep in --out: merge leftover shards, run only the missing trials."),
+    seed: Optional[int] = typer.Option(
+        None, "--seed", help="Campaign seed; each trial's seed derives from it and its condition (docs/campaigns.md) (default 0)."
+    ),
+    out: Optional[str] = typer.Option(
+        None, "--out", "-o", help="Campaign archive (default sweep.h5); with archive axes one file per value, e.g. sweep_N800.h5."
+    ),
+    resume: bool = typer.Option(
+        False, "--resume", help="Continue the sweep in --out: merge leftover shards, run only the missing trials."
+    ),
     dry_run: bool = typer.Option(False, "--dry-run", help="Print the plan (archives, trials done and to run) and exit."),
-    preset_name: Optional[str] = typer.Option(None, "--preset", help="paper or weeks2017 (default paper); several: one archive each."),
-    particles: Optional[str] = typer.Option(None, "--particles", "-n", help="Particles per trial (preset: 800); several: one archive each."),
+    preset_name: Optional[str] = typer.Option(
+        None, "--preset", help="paper or weeks2017 (default paper); several: one archive each."
+    ),
+    particles: Optional[str] = typer.Option(
+        None, "--particles", "-n", help="Particles per trial (preset: 800); several: one archive each."
+    ),
     dt: Optional[str] = typer.Option(None, "--dt", help="Time step in b<R>/F0 (preset: 0.1); several: one archive each."),
     solver: Optional[str] = typer.Option(None, "--solver", help="exact or lagged; several: one archive each."),
     integrator: Optional[str] = typer.Option(None, "--integrator", help="Integrator (preset: rk4); several: one archive each."),
-    precision: Optional[str] = typer.Option(None, "--precision", help="float64 or float32 (default float64); several: one archive each."),
+    precision: Optional[str] = typer.Option(
+        None, "--precision", help="float64 or float32 (default float64); several: one archive each."
+    ),
     tol: Optional[str] = typer.Option(None, "--tol", help="Relative residual of the exact solve (default 1e-8)."),
-    max_time: Optional[str] = typer.Option(None, "--max-time", help="Simulated time budget after opening (default 1e4/g); past it: timeout."),
-    half_width: Optional[str] = typer.Option(None, "--half-width", help="Side walls at x = +-X in <R> (default: none); 'none': no side walls."),
-    wall_angle: Optional[str] = typer.Option(None, "--wall-angle", help="Slanted walls' angle from the horizontal in degrees (default 34)."),
-    clog_test: Optional[str] = typer.Option(None, "--clog-test", help=CLOG_TEST_HELP.replace("[preset: certified]", "(preset: certified); several: one archive each")),
-    set_values: Optional[List[str]] = typer.Option(None, "--set", help="Any configuration field: section.field=VALUES, e.g. protocol.clog_speed=1e-9 (repeatable)."),
-    device: str = typer.Option("cpu", "--device", "-d", help="cpu, cuda, cuda:k, or auto (each worker its GPU if it has one, else cpu)."),
-    workers: int = typer.Option(0, "--workers", help="Worker processes (processes executor, Dask LocalCluster) (0: one per core)."),
-    batch: Optional[int] = typer.Option(None, "--batch", help="Trials per task (cpu: 1; cuda: every missing trial of the archive, conditions mixed, up to 4096 trials or 4e6 particles per launch; auto: 64)."),
-    executor: str = typer.Option("auto", "--executor", help="auto, inline, processes or dask (default auto: dask with --scheduler, else inline for one worker or CUDA, else processes)."),
-    scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Address of a Dask scheduler (tcp://host:8786): run the tasks on its workers."),
-    shard_dir: Optional[Path] = typer.Option(None, "--shard-dir", help="Where workers write shards (default beside the archive); must be shared by the client and every worker."),
+    max_time: Optional[str] = typer.Option(
+        None, "--max-time", help="Simulated time budget after opening (default 1e4/g); past it: timeout."
+    ),
+    half_width: Optional[str] = typer.Option(
+        None, "--half-width", help="Side walls at x = +-X in <R> (default: none); 'none': no side walls."
+    ),
+    wall_angle: Optional[str] = typer.Option(
+        None, "--wall-angle", help="Slanted walls' angle from the horizontal in degrees (default 34)."
+    ),
+    clog_test: Optional[str] = typer.Option(
+        None, "--clog-test", help=CLOG_TEST_HELP.replace("[preset: certified]", "(preset: certified); several: one archive each")
+    ),
+    set_values: Optional[List[str]] = typer.Option(
+        None, "--set", help="Any configuration field: section.field=VALUES, e.g. protocol.clog_speed=1e-9 (repeatable)."
+    ),
+    device: str = typer.Option(
+        "cpu", "--device", "-d", help="cpu, cuda, cuda:k, or auto (each worker its GPU if it has one, else cpu)."
+    ),
+    workers: int = typer.Option(
+        0, "--workers", help="Worker processes (processes executor, Dask LocalCluster) (0: one per core)."
+    ),
+    batch: Optional[int] = typer.Option(
+        None,
+        "--batch",
+        help="Trials per task (cpu: 1; cuda: every missing trial of the archive, conditions mixed, up to 4096 trials or 4e6 particles per launch; auto: 64).",
+    ),
+    executor: str = typer.Option(
+        "auto",
+        "--executor",
+        help="auto, inline, processes or dask (default auto: dask with --scheduler, else inline for one worker or CUDA, else processes).",
+    ),
+    scheduler: Optional[str] = typer.Option(
+        None, "--scheduler", help="Address of a Dask scheduler (tcp://host:8786): run the tasks on its workers."
+    ),
+    shard_dir: Optional[Path] = typer.Option(
+        None,
+        "--shard-dir",
+        help="Where workers write shards (default beside the archive); must be shared by the client and every worker.",
+    ),
 ) -> None:
     """Sweep a grid of w/d x g (and other axes) with TRIALS trials per point; crash-safe and resumable."""
     from hopper.sweep import check_outputs, plan_campaigns, run_sweep, survey
@@ -163,7 +221,9 @@ def sweep(
             state["bar"] = TrialBar(progress, f"sweep {Path(spec.out).name}", total)
             for o in outcomes:
                 if o.checkpointed:
-                    progress.console.print(f"{o.plan.path.name}: {o.checkpointed} trials continue from checkpoints", highlight=False)
+                    progress.console.print(
+                        f"{o.plan.path.name}: {o.checkpointed} trials continue from checkpoints", highlight=False
+                    )
 
         def on_report(report):
             state["bar"].ended((t.w_over_d, t.g, t.seed) for t in report.trials + report.failures)
@@ -192,7 +252,9 @@ def _print_summary(summary, spec) -> None:
         note = f"; {o.extra} other trials in the file" if o.extra else ""
         console.print(f"{o.plan.path}: {o.present_after} of {o.planned} planned trials ({o.ran} run now{note})", highlight=False)
         for bad in o.bad_shards:
-            err_console.print(f"[bold yellow]warning:[/] unreadable shard set aside, its trials will rerun: {bad}", highlight=False)
+            err_console.print(
+                f"[bold yellow]warning:[/] unreadable shard set aside, its trials will rerun: {bad}", highlight=False
+            )
     writes = summary.shard_seconds + summary.merge_seconds
     # the share only means something when trials ran (a resume that merges only has none)
     share = f"{100 * writes / summary.sim_seconds:.1f}% of it; " if summary.sim_seconds > 0 else ""
@@ -203,7 +265,10 @@ def _print_summary(summary, spec) -> None:
     )
     if summary.failures:
         for r in summary.failures:
-            err_console.print(f"[bold red]error:[/] trial seed {r.seed} (w/d={r.w_over_d:g}, g={r.g:g}) was not archived: {r.message}", highlight=False)
+            err_console.print(
+                f"[bold red]error:[/] trial seed {r.seed} (w/d={r.w_over_d:g}, g={r.g:g}) was not archived: {r.message}",
+                highlight=False,
+            )
         raise typer.Exit(1)
     if not summary.complete:
         raise fail("the sweep is incomplete; run it again with --resume", code=1)

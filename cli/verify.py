@@ -19,7 +19,9 @@ on a machine without CUDA)."""
 @user_errors
 def verify(
     file: Path = typer.Argument(..., help="Campaign archive (.h5)."),
-    trial: Optional[List[int]] = typer.Option(None, "--trial", "-k", help="Trial index to replay (repeatable; negative counts from the end) (default: all)."),
+    trial: Optional[List[int]] = typer.Option(
+        None, "--trial", "-k", help="Trial index to replay (repeatable; negative counts from the end) (default: all)."
+    ),
     workers: int = typer.Option(1, "--workers", help="Worker processes for CPU trials (default 1; 0: one per core)."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="Print only mismatches, skips and the verdict."),
 ) -> None:
@@ -58,9 +60,15 @@ def verify(
     if total == 0:
         raise fail(f"{file} holds no trials to verify", code=EXIT_UNVERIFIED)
     if bad:
-        raise fail(f"{bad} of {total} trials of {file} did not replay identically (see above); {ok} identical, {skipped} not checked", code=EXIT_MISMATCH)
+        raise fail(
+            f"{bad} of {total} trials of {file} did not replay identically (see above); {ok} identical, {skipped} not checked",
+            code=EXIT_MISMATCH,
+        )
     if skipped:
-        raise fail(f"{skipped} of {total} trials of {file} could not be replayed on this machine (see above); {ok} identical: not verified", code=EXIT_UNVERIFIED)
+        raise fail(
+            f"{skipped} of {total} trials of {file} could not be replayed on this machine (see above); {ok} identical: not verified",
+            code=EXIT_UNVERIFIED,
+        )
     console.print(f"verified: all {total} trials of {file} replayed identically", highlight=False)
 
 

@@ -37,8 +37,24 @@ if TYPE_CHECKING:
 
 PathLike = str | os.PathLike
 
-TABLE_COLUMNS = ("seed", "w_over_d", "g", "n_particles", "outcome", "n_remaining", "n_exited", "n_out", "t_end",
-                 "t_settle", "steps", "force_evals", "cg_iters", "wall_time", "arch_size", "n_frames")
+TABLE_COLUMNS = (
+    "seed",
+    "w_over_d",
+    "g",
+    "n_particles",
+    "outcome",
+    "n_remaining",
+    "n_exited",
+    "n_out",
+    "t_end",
+    "t_settle",
+    "steps",
+    "force_evals",
+    "cg_iters",
+    "wall_time",
+    "arch_size",
+    "n_frames",
+)
 """Columns of the trials table: those of :data:`hopper.archive.TRIAL_COLUMNS`
 (units and meaning there, and in docs/archive.md) and ``n_frames`` (frames stored)."""
 
@@ -57,8 +73,9 @@ def _field_sections() -> dict[str, str]:
 # -- configuration ----------------------------------------------------------
 
 
-def make_config(preset: str = "paper", *, w_over_d: float = 1.6, g: float = 1e-2, n_particles: int | None = None,
-                **overrides: Any) -> "SimConfig":
+def make_config(
+    preset: str = "paper", *, w_over_d: float = 1.6, g: float = 1e-2, n_particles: int | None = None, **overrides: Any
+) -> "SimConfig":
     """A validated :class:`~hopper.config.SimConfig`: the preset ('paper' or
     'weeks2017') with the condition (w/d, g), N0 and any configuration field given
     by its name, e.g. ``dt=0.05``, ``solver="lagged"``, ``half_width=10`` (None:
@@ -442,9 +459,12 @@ def sweep(
         if name not in sections or name in ("w_over_d", "g"):
             raise ConfigError(f"unknown configuration field {name!r}")
         if isinstance(value, (list, tuple)):
-            raise ConfigError(f"{name}: give one value (hopper.sweep writes one archive; hopper.sweep.run_sweep "
-                              "makes one archive per value of an axis)")
+            raise ConfigError(
+                f"{name}: give one value (hopper.sweep writes one archive; hopper.sweep.run_sweep "
+                "makes one archive per value of an axis)"
+            )
         settings[f"{sections[name]}.{name}"] = (value,)
+
     def values(x, name: str) -> tuple[float, ...]:  # one number or any sequence of them (a list, an array)
         import numpy as np
 
@@ -453,10 +473,26 @@ def sweep(
         except (TypeError, ValueError):
             raise ConfigError(f"{name} must be a number or a list of numbers, got {x!r}") from None
 
-    spec = build_spec(out=os.fspath(out), seed=seed, trials=trials, preset=(preset,), settings=settings,
-                      w_over_d=values(w_over_d, "w_over_d"), g=values(g, "g"))
-    summary = run_sweep(spec, device=device, workers=workers, batch=batch, executor=executor, scheduler=scheduler,
-                        resume=resume, command_line="hopper.sweep (Python)", on_report=on_report)
+    spec = build_spec(
+        out=os.fspath(out),
+        seed=seed,
+        trials=trials,
+        preset=(preset,),
+        settings=settings,
+        w_over_d=values(w_over_d, "w_over_d"),
+        g=values(g, "g"),
+    )
+    summary = run_sweep(
+        spec,
+        device=device,
+        workers=workers,
+        batch=batch,
+        executor=executor,
+        scheduler=scheduler,
+        resume=resume,
+        command_line="hopper.sweep (Python)",
+        on_report=on_report,
+    )
     for r in summary.failures:
         warnings.warn(f"trial seed {r.seed} (w/d={r.w_over_d:g}, g={r.g:g}) was not archived: {r.message}", stacklevel=2)
     if not summary.complete:

@@ -99,9 +99,7 @@ class Contacts:
     wall_force: np.ndarray
 
 
-def contact_forces(
-    positions: np.ndarray, radii: np.ndarray, geometry: HopperGeometry, wall_law: str = "linear"
-) -> Contacts:
+def contact_forces(positions: np.ndarray, radii: np.ndarray, geometry: HopperGeometry, wall_law: str = "linear") -> Contacts:
     """Every disk-disk and disk-wall contact of a configuration, with its force in
     units of F0.
 
@@ -204,9 +202,7 @@ def _power_neighbours(x: np.ndarray, r: np.ndarray) -> np.ndarray:
     return edges[edges[:, 1] < n].astype(np.int64)
 
 
-def _side_feet(
-    contacts: Contacts, geometry: HopperGeometry, x: np.ndarray, side: int
-) -> dict[int, tuple[float, np.ndarray]]:
+def _side_feet(contacts: Contacts, geometry: HopperGeometry, x: np.ndarray, side: int) -> dict[int, tuple[float, np.ndarray]]:
     """For each disk touching `side`: (rank along that side's boundary, wall point).
 
     The rank grows along the boundary from the bottom up: exit-channel walls by the

@@ -99,27 +99,37 @@ INDEX_COLUMNS: dict[str, tuple[str, str]] = {
 FRAME_COLUMNS: dict[str, tuple[str, str]] = {
     "n_frames": ("<i4", "frames stored for the trial (0: none; hopper sim --save-every)"),
     "frames_offset": ("<i8", "first row of the trial in /particles/frames/position and /step (n_frames rows)"),
-    "frame_radii_offset": ("<i8", "first row of the trial in /particles/frames/radius "
-                                  "(n_particles rows if n_frames > 0, else none)"),
+    "frame_radii_offset": (
+        "<i8",
+        "first row of the trial in /particles/frames/radius (n_particles rows if n_frames > 0, else none)",
+    ),
 }
 """Per-trial columns of ``/trials`` added by schema 1.1 (frames in the flat 1.1
 layout): name -> (dtype, description).  Reading a 1.0 file fills them with 0.
 Schema 1.2 writes no frames there (``n_frames`` = 0 on disk for its trials)."""
 
 TRAJECTORY_COLUMNS: dict[str, tuple[str, str]] = {
-    "trajectory_frames": ("<i4", "frames in /particles/trial_<row>/position, an H5MD time series "
-                                 "(0: none; hopper sim --save-every)"),
+    "trajectory_frames": (
+        "<i4",
+        "frames in /particles/trial_<row>/position, an H5MD time series (0: none; hopper sim --save-every)",
+    ),
 }
 """Per-trial columns of ``/trials`` added by schema 1.2 (frames as H5MD time
 series): name -> (dtype, description).  Reading an older file fills them with 0."""
 
 CERTIFICATE_COLUMNS: dict[str, tuple[str, str]] = {
-    "t_certified": ("<f8", "time from opening of the first check at which the clog certificate held "
-                           "(kernels/clog_certificate.py) [b<R>/F0]; NaN: never"),
+    "t_certified": (
+        "<f8",
+        "time from opening of the first check at which the clog certificate held "
+        "(kernels/clog_certificate.py) [b<R>/F0]; NaN: never",
+    ),
     "steps_certified": ("<i8", "the trial's steps (settling included) at that check; -1: never"),
     "n_left_certified": ("<i4", "N, particles in the hopper, at that check; -1: never"),
-    "arch_certified": ("<i4", "1: the arch of the state at that check is the final arch, 0: it is not; "
-                              "-1: not compared (never held, not clogged, or the trial ended there)"),
+    "arch_certified": (
+        "<i4",
+        "1: the arch of the state at that check is the final arch, 0: it is not; "
+        "-1: not compared (never held, not clogged, or the trial ended there)",
+    ),
 }
 """Per-trial columns of ``/trials`` added by schema 1.3: where the clog certificate
 held first (a trial with ``protocol.clog_test = "threshold"`` runs on past it, so
@@ -168,25 +178,75 @@ class _Ragged:
 
 
 _RAGGED = (
-    _Ragged("observables/exit_times", "exit_times", "<f8", (), "exit_times_offset", "n_particles", "b<R>/F0",
-            "time after opening at which each particle's centre first fell below y = 0, "
-            "in particle-id order; NaN: never"),
-    _Ragged("particles/final/ids", "final_ids", "<i4", (), "final_offset", "n_remaining", "",
-            "ids of the particles left in the hopper at the end"),
-    _Ragged("particles/final/position", "final_positions", "<f8", (2,), "final_offset", "n_remaining", "<R>",
-            "their centres (x, y)"),
-    _Ragged("particles/final/radius", "final_radii", "<f8", (), "final_offset", "n_remaining", "<R>",
-            "their radii"),
-    _Ragged("particles/arch/ids", "arch_ids", "<i4", (), "arch_offset", "arch_size", "",
-            "ids of the clogging arch, lowest first from the left"),
-    _Ragged("particles/frames/position", "frames", "<f4", (-1, 2), "frames_offset", "n_frames", "<R>",
-            "centres (x, y) of every particle, in id order, at each stored frame; NaN: the particle "
-            "had left the computation", since_minor=1, lazy=True),
-    _Ragged("particles/frames/step", "frame_steps", "<i8", (), "frames_offset", "n_frames", "",
-            "the trial's integration step count (settling included) at each stored frame", since_minor=1),
-    _Ragged("particles/frames/radius", "", "<f8", (), "frame_radii_offset", "n_particles", "<R>",
-            "radii of every particle, in id order, for the trials with frames (drawn from the "
-            "configuration and seed when archived)", gate_column="n_frames", since_minor=1),
+    _Ragged(
+        "observables/exit_times",
+        "exit_times",
+        "<f8",
+        (),
+        "exit_times_offset",
+        "n_particles",
+        "b<R>/F0",
+        "time after opening at which each particle's centre first fell below y = 0, in particle-id order; NaN: never",
+    ),
+    _Ragged(
+        "particles/final/ids",
+        "final_ids",
+        "<i4",
+        (),
+        "final_offset",
+        "n_remaining",
+        "",
+        "ids of the particles left in the hopper at the end",
+    ),
+    _Ragged(
+        "particles/final/position", "final_positions", "<f8", (2,), "final_offset", "n_remaining", "<R>", "their centres (x, y)"
+    ),
+    _Ragged("particles/final/radius", "final_radii", "<f8", (), "final_offset", "n_remaining", "<R>", "their radii"),
+    _Ragged(
+        "particles/arch/ids",
+        "arch_ids",
+        "<i4",
+        (),
+        "arch_offset",
+        "arch_size",
+        "",
+        "ids of the clogging arch, lowest first from the left",
+    ),
+    _Ragged(
+        "particles/frames/position",
+        "frames",
+        "<f4",
+        (-1, 2),
+        "frames_offset",
+        "n_frames",
+        "<R>",
+        "centres (x, y) of every particle, in id order, at each stored frame; NaN: the particle had left the computation",
+        since_minor=1,
+        lazy=True,
+    ),
+    _Ragged(
+        "particles/frames/step",
+        "frame_steps",
+        "<i8",
+        (),
+        "frames_offset",
+        "n_frames",
+        "",
+        "the trial's integration step count (settling included) at each stored frame",
+        since_minor=1,
+    ),
+    _Ragged(
+        "particles/frames/radius",
+        "",
+        "<f8",
+        (),
+        "frame_radii_offset",
+        "n_particles",
+        "<R>",
+        "radii of every particle, in id order, for the trials with frames (drawn from the configuration and seed when archived)",
+        gate_column="n_frames",
+        since_minor=1,
+    ),
 )
 _RAGGED_BY_PATH = {spec.path: spec for spec in _RAGGED}
 _COLUMNS = {**TRIAL_COLUMNS, **INDEX_COLUMNS, **FRAME_COLUMNS, **TRAJECTORY_COLUMNS, **CERTIFICATE_COLUMNS}
@@ -566,8 +626,13 @@ def _read(f: h5py.File, path: str) -> Campaign:
             raise ArchiveError(f"archive {path} is missing the required group /{group}")
     if "config_json" not in hopper.attrs:
         raise ArchiveError(f"archive {path} is missing the required attribute /hopper config_json")
-    required_columns = (*TRIAL_COLUMNS, *INDEX_COLUMNS, *(FRAME_COLUMNS if minor >= 1 else ()),
-                        *(TRAJECTORY_COLUMNS if minor >= 2 else ()), *(CERTIFICATE_COLUMNS if minor >= 3 else ()))
+    required_columns = (
+        *TRIAL_COLUMNS,
+        *INDEX_COLUMNS,
+        *(FRAME_COLUMNS if minor >= 1 else ()),
+        *(TRAJECTORY_COLUMNS if minor >= 2 else ()),
+        *(CERTIFICATE_COLUMNS if minor >= 3 else ()),
+    )
     for name in required_columns:
         if not isinstance(f["trials"].get(name), h5py.Dataset):
             raise ArchiveError(f"archive {path} is missing the required dataset /trials/{name}")
@@ -628,8 +693,10 @@ def _read(f: h5py.File, path: str) -> Campaign:
         config_json=config_json,
         provenance=_attrs_to_dict(f["hopper/provenance"].attrs),
         appends=appends,
-        creator={"name": str(_attr_to_python(creator.get("name", ""))),
-                 "version": str(_attr_to_python(creator.get("version", "")))},
+        creator={
+            "name": str(_attr_to_python(creator.get("name", ""))),
+            "version": str(_attr_to_python(creator.get("version", ""))),
+        },
         author=str(_attr_to_python(f["h5md/author"].attrs.get("name", ""))),
         trials=trials,
         ragged=ragged,
@@ -645,8 +712,12 @@ def _read_trajectories(f: h5py.File, path: str, trials: dict[str, np.ndarray], n
         n_frames, group = int(trials["trajectory_frames"][k]), trajectory_group(k)
         if n_frames < 0 or int(trials["n_frames"][k]) != 0:
             raise ArchiveError(f"archive {path} is inconsistent: /trials/trajectory_frames[{k}] = {n_frames}")
-        expected = {"position/value": (n_frames, n_particles, 2), "position/step": (n_frames,),
-                    "position/time": (n_frames,), "radius": (n_particles,)}
+        expected = {
+            "position/value": (n_frames, n_particles, 2),
+            "position/step": (n_frames,),
+            "position/time": (n_frames,),
+            "radius": (n_particles,),
+        }
         for name, shape in expected.items():
             ds = f.get(f"{group}/{name}")
             if not isinstance(ds, h5py.Dataset):
@@ -872,11 +943,14 @@ def _create_layout(f: h5py.File, config: SimConfig, provenance: dict[str, Any]) 
 
     hopper = _group(f, "hopper")
     flat = _flatten(config.to_dict())
-    _set_attrs(hopper, {
-        "schema_version": np.array(SCHEMA_VERSION, dtype="<i4"),
-        "config_json": config.to_json(),
-        **flat,
-    })
+    _set_attrs(
+        hopper,
+        {
+            "schema_version": np.array(SCHEMA_VERSION, dtype="<i4"),
+            "config_json": config.to_json(),
+            **flat,
+        },
+    )
     _set_attrs(_group(hopper, "provenance"), provenance)
     _group(hopper, "appends")
 
@@ -913,19 +987,25 @@ def _create_ragged(f: h5py.File, specs: Sequence[_Ragged], n_particles: int) -> 
         row_bytes = np.dtype(spec.dtype).itemsize * math.prod(row_shape)
         chunk_rows = _CHUNK_ROWS if not row_shape else max(1, min(_CHUNK_ROWS, _POSITION_CHUNK_BYTES // row_bytes))
         ds = _create_resizable(_group(f, parent), name, spec.dtype, row_shape, chunk_rows)
-        _set_attrs(ds, {
-            "description": spec.description,
-            "offset_column": f"/trials/{spec.offset_column}",
-            "count_column": f"/trials/{spec.count_column}",
-            **({"gate_column": f"/trials/{spec.gate_column}"} if spec.gate_column else {}),
-            **({"unit": spec.unit} if spec.unit else {}),
-        })
+        _set_attrs(
+            ds,
+            {
+                "description": spec.description,
+                "offset_column": f"/trials/{spec.offset_column}",
+                "count_column": f"/trials/{spec.count_column}",
+                **({"gate_column": f"/trials/{spec.gate_column}"} if spec.gate_column else {}),
+                **({"unit": spec.unit} if spec.unit else {}),
+            },
+        )
         group = parent if parent.startswith("particles/") else None
         if group in _PARTICLE_GROUPS and "box" not in f[group]:  # H5MD: every particles group has a box
-            _set_attrs(_group(f, f"{group}/box"), {
-                "dimension": np.int32(2),
-                "boundary": np.array([b"none", b"none"], dtype="S4"),
-            })
+            _set_attrs(
+                _group(f, f"{group}/box"),
+                {
+                    "dimension": np.int32(2),
+                    "boundary": np.array([b"none", b"none"], dtype="S4"),
+                },
+            )
 
 
 def _group(parent: h5py.Group, path: str) -> h5py.Group:
@@ -982,11 +1062,22 @@ def _write_trials(
         if radii is not None:
             _write_trajectory(f, trajectory_group(row_index), config, r, radii, row_index)
         row = {
-            "seed": r.seed, "w_over_d": r.w_over_d, "g": r.g, "n_particles": r.n_particles,
-            "outcome": r.outcome.encode("ascii"), "n_remaining": r.n_remaining, "n_exited": r.n_exited,
-            "n_out": r.n_out, "t_end": r.t_end, "t_settle": r.t_settle, "steps": r.steps,
-            "force_evals": r.force_evals, "cg_iters": r.cg_iters, "wall_time": r.wall_time,
-            "arch_size": r.arch_size, "append_index": append_index,
+            "seed": r.seed,
+            "w_over_d": r.w_over_d,
+            "g": r.g,
+            "n_particles": r.n_particles,
+            "outcome": r.outcome.encode("ascii"),
+            "n_remaining": r.n_remaining,
+            "n_exited": r.n_exited,
+            "n_out": r.n_out,
+            "t_end": r.t_end,
+            "t_settle": r.t_settle,
+            "steps": r.steps,
+            "force_evals": r.force_evals,
+            "cg_iters": r.cg_iters,
+            "wall_time": r.wall_time,
+            "arch_size": r.arch_size,
+            "append_index": append_index,
             "exit_times_offset": offsets["exit_times_offset"],
             "final_offset": offsets["final_offset"],
             "arch_offset": offsets["arch_offset"],
@@ -1019,38 +1110,68 @@ def _write_trajectory(f: h5py.File, group_path: str, config: SimConfig, r: Trial
     positions = np.asarray(r.frames, dtype=np.float32).reshape(-1, r.n_particles, 2)
     steps = np.asarray(r.frame_steps, dtype=np.int64)
     group = _group(f, group_path)
-    _set_attrs(group, {
-        "description": "frames of one trial (hopper sim --save-every): an H5MD particles group",
-        "trial": np.int64(row), "seed": np.int64(r.seed), "w_over_d": float(r.w_over_d), "g": float(r.g),
-    })
+    _set_attrs(
+        group,
+        {
+            "description": "frames of one trial (hopper sim --save-every): an H5MD particles group",
+            "trial": np.int64(row),
+            "seed": np.int64(r.seed),
+            "w_over_d": float(r.w_over_d),
+            "g": float(r.g),
+        },
+    )
     box = _group(group, "box")
     _set_attrs(box, {"dimension": np.int32(2), "boundary": np.array([b"none", b"none"], dtype="S4")})
     edges = _fixed(box, "edges", np.asarray(frame_box(positions, radii, cfg.scene), dtype=np.float64))
-    _set_attrs(edges, {"unit": "<R>", "description": "placeholders (boundary none): the sides of the rectangle "
-                       "centred on the origin that holds the walls and every particle of every frame"})
+    _set_attrs(
+        edges,
+        {
+            "unit": "<R>",
+            "description": "placeholders (boundary none): the sides of the rectangle "
+            "centred on the origin that holds the walls and every particle of every frame",
+        },
+    )
     element = _group(group, "position")
     row_bytes = 4 * 2 * r.n_particles
     chunk_rows = max(1, min(len(steps), _POSITION_CHUNK_BYTES // row_bytes))
     value = _create_resizable(element, "value", "<f4", (r.n_particles, 2), chunk_rows)
     _extend(value, positions)
-    _set_attrs(value, {"unit": "<R>", "description": "centres (x, y) of every particle, in id order, at each frame; "
-                       "NaN: the particle had left the computation"})
+    _set_attrs(
+        value,
+        {
+            "unit": "<R>",
+            "description": "centres (x, y) of every particle, in id order, at each frame; "
+            "NaN: the particle had left the computation",
+        },
+    )
     step = _create_resizable(element, "step", "<i8", (), _CHUNK_ROWS)
     _extend(step, steps)
     _set_attrs(step, {"description": "the trial's integration step count at each frame, settling included"})
     time = _create_resizable(element, "time", "<f8", (), _CHUNK_ROWS)
     _extend(time, steps * float(cfg.numerics.dt))
-    _set_attrs(time, {"unit": "b<R>/F0", "description": "simulated time since the trial started, settling "
-                      "included (step x numerics.dt); the exit opened at /trials/t_settle"})
+    _set_attrs(
+        time,
+        {
+            "unit": "b<R>/F0",
+            "description": "simulated time since the trial started, settling "
+            "included (step x numerics.dt); the exit opened at /trials/t_settle",
+        },
+    )
     radius = _fixed(group, "radius", np.asarray(radii, dtype=np.float64))
-    _set_attrs(radius, {"unit": "<R>", "description": "radius of every particle, in id order (drawn from the "
-                        "configuration and seed when archived)"})
+    _set_attrs(
+        radius,
+        {
+            "unit": "<R>",
+            "description": "radius of every particle, in id order (drawn from the configuration and seed when archived)",
+        },
+    )
 
 
 def _fixed(parent: h5py.Group, name: str, data: np.ndarray) -> h5py.Dataset:
     """A time-independent H5MD element: a chunked, checksummed dataset of ``data``."""
-    return parent.create_dataset(name, data=data, chunks=data.shape, compression="gzip", compression_opts=4,
-                                 shuffle=True, fletcher32=True)
+    return parent.create_dataset(
+        name, data=data, chunks=data.shape, compression="gzip", compression_opts=4, shuffle=True, fletcher32=True
+    )
 
 
 def frame_box(positions: np.ndarray, radii: np.ndarray, scene: Scene) -> tuple[float, float]:

@@ -351,6 +351,7 @@ def _validate_scene(s: Scene) -> None:
     if s.polydispersity * s.clip_sigma >= 0.9:
         raise ConfigError("polydispersity * clip_sigma must stay below 0.9 (radii must be positive)")
 
+
 def _validate_physics(p: Physics) -> None:
     for name in ("g", "F0", "c", "rho"):
         _finite_positive(name, getattr(p, name))
@@ -362,6 +363,7 @@ def _validate_physics(p: Physics) -> None:
         raise ConfigError(f"coupling_range must lie in [1, 1.5], got {p.coupling_range!r}")
     if p.pair_list not in PAIR_LISTS:
         raise ConfigError(f"unknown pair list {p.pair_list!r}; choose one of: {', '.join(PAIR_LISTS)}")
+
 
 def _validate_numerics(n: Numerics) -> None:
     _finite_positive("dt", n.dt)
@@ -378,6 +380,7 @@ def _validate_numerics(n: Numerics) -> None:
     if not (isinstance(n.max_cg_iter, int) and n.max_cg_iter >= 1):
         raise ConfigError(f"max_cg_iter must be a positive integer, got {n.max_cg_iter!r}")
     _finite_positive("skin", n.skin)
+
 
 def _validate_protocol(cfg: SimConfig) -> None:
     s, p, n, pr = cfg.scene, cfg.physics, cfg.numerics, cfg.protocol

@@ -56,8 +56,10 @@ def format_of(out: str | os.PathLike, fmt: str | None) -> str:
         return fmt
     suffix = Path(out).suffix.lower()
     if suffix not in SUFFIXES:
-        raise ExportError(f"cannot tell the format from {Path(out).name!r}: give --format gsd or xyz "
-                          f"(or a file ending in {', '.join(SUFFIXES)})")
+        raise ExportError(
+            f"cannot tell the format from {Path(out).name!r}: give --format gsd or xyz "
+            f"(or a file ending in {', '.join(SUFFIXES)})"
+        )
     return SUFFIXES[suffix]
 
 
@@ -142,8 +144,10 @@ def _write_xyz(path, positions, steps, times, radii, typeid, box) -> None:
     species x y z radius id (x, y with 9 digits: the float32 frames exactly).  The cell's third vector is one mean diameter, 2<R>
     (the disks' thickness), as viewers want three non-zero cell vectors."""
     lx, ly = box
-    header = (f'Lattice="{lx!r} 0.0 0.0 0.0 {ly!r} 0.0 0.0 0.0 2.0" Origin="{-lx / 2!r} {-ly / 2!r} -1.0" '
-              'Properties=species:S:1:pos:R:3:radius:R:1:id:I:1 pbc="F F F"')
+    header = (
+        f'Lattice="{lx!r} 0.0 0.0 0.0 {ly!r} 0.0 0.0 0.0 2.0" Origin="{-lx / 2!r} {-ly / 2!r} -1.0" '
+        'Properties=species:S:1:pos:R:3:radius:R:1:id:I:1 pbc="F F F"'
+    )
     names = np.array(TYPES)
     with open(path, "w", encoding="ascii") as f:
         for frame_positions, step, time in zip(positions, steps, times):

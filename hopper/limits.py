@@ -71,6 +71,7 @@ def pile_height(config: SimConfig) -> float:
     area = s.n_particles * math.pi * (1.0 + s.polydispersity**2) / PACKING
     half = s.exit_half_width
     cot = 1.0 / math.tan(math.radians(s.wall_angle_deg))
+
     # below the join the width is 2 (w/2 + y cot): area(y) = 2 (w/2) y + cot y^2
     def wedge_height(a: float) -> float:
         return (-2.0 * half + math.sqrt(4.0 * half**2 + 4.0 * cot * a)) / (2.0 * cot)

@@ -87,16 +87,12 @@ def draw_trial(
         if len(magnitude):
             biggest = float(magnitude.max())
             widths = max_force_width * magnitude / biggest if biggest > 0 else np.zeros_like(magnitude)
-            ax.add_collection(
-                LineCollection(segments, linewidths=widths, colors=FORCE_COLOUR, capstyle="round", zorder=4)
-            )
+            ax.add_collection(LineCollection(segments, linewidths=widths, colors=FORCE_COLOUR, capstyle="round", zorder=4))
     ax.set_aspect("equal")
     return biggest
 
 
-def _discs(
-    ax: Axes, x: np.ndarray, r: np.ndarray, face: str, edge: str, width: float, zorder: int
-) -> EllipseCollection:
+def _discs(ax: Axes, x: np.ndarray, r: np.ndarray, face: str, edge: str, width: float, zorder: int) -> EllipseCollection:
     """Circles of radii r [<R>] at centres x (m, 2), sized in data units."""
     return EllipseCollection(
         2.0 * r, 2.0 * r, np.zeros(len(r)), units="xy", offsets=x, offset_transform=ax.transData,
@@ -322,8 +318,16 @@ class _MovieScene:
         ax.set_xlabel("x / <R>", fontsize=8)
         ax.set_ylabel("y / <R>", fontsize=8)
         ax.tick_params(labelsize=7)
-        bar = AnchoredSizeBar(ax.transData, MOVIE_SCALE_BAR, f"{MOVIE_SCALE_BAR:g} <R> = {MOVIE_SCALE_BAR / 2:g} d",
-                              "lower left", pad=0.4, frameon=False, size_vertical=0.25, fontproperties={"size": 7})
+        bar = AnchoredSizeBar(
+            ax.transData,
+            MOVIE_SCALE_BAR,
+            f"{MOVIE_SCALE_BAR:g} <R> = {MOVIE_SCALE_BAR / 2:g} d",
+            "lower left",
+            pad=0.4,
+            frameon=False,
+            size_vertical=0.25,
+            fontproperties={"size": 7},
+        )
         ax.add_artist(bar)
         if title:
             ax.set_title(title, fontsize=8)
@@ -343,8 +347,12 @@ class _MovieScene:
         self.col_of = lambda x: dx0 - c0 + (x - x0) * self.px_per_unit
         self.row_of = lambda y: n_rows - r0 - (dy0 + (y - y0) * self.px_per_unit)
         bbox = ax.bbox
-        self.clip = (max(0, int(round(n_rows - bbox.y1)) - r0), min(height, int(round(n_rows - bbox.y0)) - r0),
-                     max(0, int(round(bbox.x0)) - c0), min(width, int(round(bbox.x1)) - c0))  # rows, cols: [r0, r1), [c0, c1)
+        self.clip = (
+            max(0, int(round(n_rows - bbox.y1)) - r0),
+            min(height, int(round(n_rows - bbox.y0)) - r0),
+            max(0, int(round(bbox.x0)) - c0),
+            min(width, int(round(bbox.x1)) - c0),
+        )  # rows, cols: [r0, r1), [c0, c1)
         font = font_manager.findfont(font_manager.FontProperties(family=rcParams["font.family"]))
         self.font = ImageFont.truetype(font, size=max(6, int(round(7 * dpi / 72))))
         self.label_at = (self.clip[2] + 3, self.clip[0] + 3)
@@ -354,7 +362,8 @@ class _MovieScene:
         from PIL import Image, ImageDraw
 
         left, top, right, bottom = ImageDraw.Draw(Image.new("L", (1, 1))).multiline_textbbox(
-            (0, 0), text, font=self.font, spacing=1)
+            (0, 0), text, font=self.font, spacing=1
+        )
         w, h = right + 4, bottom + 4
         col, row = self.label_at
         w, h = min(w, image.shape[1] - col), min(h, image.shape[0] - row)
@@ -404,7 +413,7 @@ class _DiscPainter:
         dy = (pr - rows[:, None]).astype(np.float32) + np.float32(0.5)
         reach = rp[:, None, None] + np.float32(0.5) - np.sqrt(dy[:, :, None] ** 2 + dx[:, None, :] ** 2)
         # pixels outside the rectangle get no weight (their index is clamped onto its border)
-        keep = (((pr >= top) & (pr < bottom))[:, :, None] & ((pc >= left) & (pc < right))[:, None, :])
+        keep = ((pr >= top) & (pr < bottom))[:, :, None] & ((pc >= left) & (pc < right))[:, None, :]
         whole = np.where(keep, np.clip(reach, 0.0, 1.0), np.float32(0.0))
         inner = np.where(keep, np.clip(reach - np.float32(self.edge_px), 0.0, 1.0), np.float32(0.0))
         height, width = bottom - top, right - left
@@ -471,8 +480,7 @@ class _GifSink:
     def __exit__(self, exc_type, *exc) -> None:
         frames, self.frames = self.frames, []
         if exc_type is None and frames:
-            frames[0].save(self.path, format="GIF", save_all=True, append_images=frames[1:], duration=self.duration,
-                           loop=0)
+            frames[0].save(self.path, format="GIF", save_all=True, append_images=frames[1:], duration=self.duration, loop=0)
 
 
 class _FFmpegSink:
@@ -555,8 +563,17 @@ def bench_movie(
     frames, r, geometry, arch, arch_from = synthetic_movie_frames(n_particles, n_frames)
     path = Path(out_dir) / f"bench_movie{suffix}"
     t0 = time.perf_counter()
-    render_movie(frames, r, geometry, path, dpi=dpi, title=f"synthetic trial, N = {n_particles}", arch_idx=arch,
-                 arch_from=arch_from)
+    render_movie(
+        frames, r, geometry, path, dpi=dpi, title=f"synthetic trial, N = {n_particles}", arch_idx=arch, arch_from=arch_from
+    )
     wall = time.perf_counter() - t0
-    return {"n_particles": n_particles, "n_frames": n_frames, "dpi": dpi, "format": suffix.lstrip("."),
-            "wall_s": wall, "frames_per_s": n_frames / wall, "bytes": path.stat().st_size, "path": str(path)}
+    return {
+        "n_particles": n_particles,
+        "n_frames": n_frames,
+        "dpi": dpi,
+        "format": suffix.lstrip("."),
+        "wall_s": wall,
+        "frames_per_s": n_frames / wall,
+        "bytes": path.stat().st_size,
+        "path": str(path),
+    }

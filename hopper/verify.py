@@ -152,7 +152,11 @@ def _selected(campaign: Campaign, trials: Sequence[int] | None) -> list[int]:
     indices = []
     for k in trials:
         if not -n <= k < n:
-            raise IndexError(f"trial {k} is out of range: {campaign.path} has {n} trials (0 to {n - 1})" if n else f"{campaign.path} has no trials")
+            raise IndexError(
+                f"trial {k} is out of range: {campaign.path} has {n} trials (0 to {n - 1})"
+                if n
+                else f"{campaign.path} has no trials"
+            )
         indices.append(k % n)
     return list(dict.fromkeys(indices))
 
@@ -169,7 +173,9 @@ def _version_warnings(campaign: Campaign, indices: list[int]) -> list[str]:
         recorded = str(prov.get("warp_version", ""))
         if recorded and recorded != wp.__version__ and "warp" not in warned:
             warned.add("warp")
-            out.append(f"trials were made with Warp {recorded}, this is Warp {wp.__version__}: bitwise replay is only promised for the same version")
+            out.append(
+                f"trials were made with Warp {recorded}, this is Warp {wp.__version__}: bitwise replay is only promised for the same version"
+            )
         version = str(prov.get("package_version", ""))
         if version and version != __version__ and "package" not in warned:
             warned.add("package")

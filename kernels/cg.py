@@ -7,7 +7,6 @@ implicit_matvec); the per-trial dot products are deterministic tile sums
 (sum_per_trial).
 """
 
-
 import functools
 from types import SimpleNamespace
 
@@ -153,4 +152,11 @@ def cg_kernels(scalar):
             acc += wp.tile_sum(wp.tile_load(values[t], shape=REDUCE_TILE, offset=j))
         wp.tile_store(out, acc, offset=t)
 
-    return SimpleNamespace(start_cg_row=start_cg_row, cg_step=cg_step, cg_begin_trials=cg_begin_trials, cg_trials=cg_trials, cg_new_direction=cg_new_direction, sum_per_trial=sum_per_trial)
+    return SimpleNamespace(
+        start_cg_row=start_cg_row,
+        cg_step=cg_step,
+        cg_begin_trials=cg_begin_trials,
+        cg_trials=cg_trials,
+        cg_new_direction=cg_new_direction,
+        sum_per_trial=sum_per_trial,
+    )

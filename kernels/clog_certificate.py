@@ -57,7 +57,6 @@ every Protocol.check_every of distance fallen), from the state after the step, s
 the decision depends on the trial's own trajectory only (batch invariance).
 """
 
-
 import functools
 import math
 from types import SimpleNamespace
@@ -235,8 +234,13 @@ def certificate_functions(scalar):
         for k in range(metric.shape[0]):
             rate[k] = window_rate(0, metric[k], n_in[k], times[k], c)
 
-    return SimpleNamespace(Certificate=Certificate, window_rate=window_rate, settled_in_place=settled_in_place,
-                           certify=certify, window_probe=window_probe)
+    return SimpleNamespace(
+        Certificate=Certificate,
+        window_rate=window_rate,
+        settled_in_place=settled_in_place,
+        certify=certify,
+        window_probe=window_probe,
+    )
 
 
 def initial_window(T: int) -> dict[str, tuple[float, str]]:

@@ -1,7 +1,6 @@
 """The exact solver's RK stage: (C + bL) v = F solved by conjugate gradients
 (cg.py), warm-started from the previous stage's velocities (the paper's model)."""
 
-
 import functools
 from types import SimpleNamespace
 

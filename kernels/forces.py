@@ -8,7 +8,6 @@ float32), so one source serves both.
 Sign convention: forces on particle i; the contact force pushes i away from j.
 """
 
-
 import functools
 from types import SimpleNamespace
 
@@ -124,8 +123,12 @@ def force_functions(scalar):
         corner_on = 1
         if m.outlet != 0 and x[1] < zero:
             corner_on = 0
-        f, ku = slanted_wall_terms(x, radius, vec2(-exit_half, zero), vec2(-m.cos_a, m.sin_a), vec2(m.sin_a, m.cos_a), corner_on, u, m)
-        f2, ku2 = slanted_wall_terms(x, radius, vec2(exit_half, zero), vec2(m.cos_a, m.sin_a), vec2(-m.sin_a, m.cos_a), corner_on, u, m)
+        f, ku = slanted_wall_terms(
+            x, radius, vec2(-exit_half, zero), vec2(-m.cos_a, m.sin_a), vec2(m.sin_a, m.cos_a), corner_on, u, m
+        )
+        f2, ku2 = slanted_wall_terms(
+            x, radius, vec2(exit_half, zero), vec2(m.cos_a, m.sin_a), vec2(-m.sin_a, m.cos_a), corner_on, u, m
+        )
         f += f2
         ku += ku2
         if m.half_width > zero:

@@ -2,7 +2,6 @@
 x1 = x0 + dx, with K the radial stiffness of the contact and wall forces at x0
 (docs/numerics.md), solved by conjugate gradients (cg.py)."""
 
-
 import functools
 from types import SimpleNamespace
 
@@ -94,7 +93,9 @@ def implicit_kernels(scalar):
             return
         t = trial_slot[i]
         # M is linear: M (dt v) = dt (M v)
-        force, d, mv = implicit_terms(i, x, v_guess, radius, nbr, nbr_count, trial_g[t], trial_exit_half[t], trial_floor[t], dt, m)
+        force, d, mv = implicit_terms(
+            i, x, v_guess, radius, nbr, nbr_count, trial_g[t], trial_exit_half[t], trial_floor[t], dt, m
+        )
         start_cg_row(i, dt * v_guess[i], d, dt * (force - mv), dt * force, dx, diag, res, direction, res2, force2)
 
     @wp.kernel
@@ -120,7 +121,9 @@ def implicit_kernels(scalar):
         if alive[i] == 0 or cg_active[t] == 0:
             p_a_p[i] = scalar(0.0)
             return
-        force, d, mp = implicit_terms(i, x, direction, radius, nbr, nbr_count, trial_g[t], trial_exit_half[t], trial_floor[t], dt, m)
+        force, d, mp = implicit_terms(
+            i, x, direction, radius, nbr, nbr_count, trial_g[t], trial_exit_half[t], trial_floor[t], dt, m
+        )
         a_dir[i] = mp
         p_a_p[i] = wp.dot(direction[i], mp)
 
@@ -145,4 +148,9 @@ def implicit_kernels(scalar):
         v_out[i] = v
         ksum[i] = v
 
-    return SimpleNamespace(implicit_terms=implicit_terms, implicit_begin=implicit_begin, implicit_matvec=implicit_matvec, implicit_finish=implicit_finish)
+    return SimpleNamespace(
+        implicit_terms=implicit_terms,
+        implicit_begin=implicit_begin,
+        implicit_matvec=implicit_matvec,
+        implicit_finish=implicit_finish,
+    )

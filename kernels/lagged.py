@@ -6,7 +6,6 @@ with the neighbours' velocities v_j^prev of the stage before (the 2017 reference
 code; docs/numerics.md).  The last stage of a method of two stages or more is fused
 with the end of the step (lagged_last_stage)."""
 
-
 import functools
 from types import SimpleNamespace
 
@@ -164,4 +163,6 @@ def lagged_kernels(scalar):
             return
         lagged_last_row(i, t, m, x_in, v_nbr, nbr, nbr_count, trial_g[t], trial_exit_half[t], trial_floor[t], ksum, b_stage, e)
 
-    return SimpleNamespace(lagged_row=lagged_row, lagged_stage=lagged_stage, lagged_last_row=lagged_last_row, lagged_last_stage=lagged_last_stage)
+    return SimpleNamespace(
+        lagged_row=lagged_row, lagged_stage=lagged_stage, lagged_last_row=lagged_last_row, lagged_last_stage=lagged_last_stage
+    )

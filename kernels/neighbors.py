@@ -9,7 +9,6 @@ sums run in an order that does not depend on the hash grid, the batch size or
 when the list was rebuilt: results are bit-identical across batch sizes.
 """
 
-
 import functools
 from types import SimpleNamespace
 

@@ -17,7 +17,6 @@ Per-particle gathers run over sorted neighbour lists, with no float atomics: sum
 are reproducible run to run and independent of the batch.
 """
 
-
 import functools
 from dataclasses import dataclass
 from types import SimpleNamespace
@@ -133,7 +132,9 @@ def stage_functions(scalar):
             x_out[i] = x0[i] + (a_next * dt) * v
 
     @wp.func
-    def skip(i: int, alive: wp.array(dtype=wp.int32), trial_slot: wp.array(dtype=wp.int32), trial_running: wp.array(dtype=wp.int32)) -> int:
+    def skip(
+        i: int, alive: wp.array(dtype=wp.int32), trial_slot: wp.array(dtype=wp.int32), trial_running: wp.array(dtype=wp.int32)
+    ) -> int:
         if alive[i] == 0 or trial_running[trial_slot[i]] == 0:
             return 1
         return 0

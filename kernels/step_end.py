@@ -2,7 +2,6 @@
 chatter, mark exits and removals, and write the per-particle values that the
 per-trial reductions take (trial_state.py reduce_trials)."""
 
-
 import functools
 from types import SimpleNamespace
 

@@ -7,7 +7,6 @@ trial (reduce_trials): both are exact in any order, so they repeat bit for bit r
 to run.
 """
 
-
 import functools
 from types import SimpleNamespace
 
@@ -142,8 +141,16 @@ def trial_state_kernels(scalar):
             u.trial_time[t] = tt
             certified = 0
             if check != 0 and u.cert.mode != CERT_OFF:
-                certified = kc.certify(t, wp.float64(u.trial_vmax[t]), in_hopper, tt, u.trial_steps[t],
-                                       u.trial_max_time[t], wp.float64(u.clog_speed), u.cert)
+                certified = kc.certify(
+                    t,
+                    wp.float64(u.trial_vmax[t]),
+                    in_hopper,
+                    tt,
+                    u.trial_steps[t],
+                    u.trial_max_time[t],
+                    wp.float64(u.clog_speed),
+                    u.cert,
+                )
             if check != 0 and in_hopper == 0:
                 status = DRAINED
             elif check != 0 and u.trial_vmax[t] < u.clog_speed:
@@ -199,4 +206,10 @@ def trial_state_kernels(scalar):
             u.trial_vymax[t] = vymax_t
             update_trial(t, u)
 
-    return SimpleNamespace(TrialUpdate=TrialUpdate, next_check=next_check, next_refresh=next_refresh, update_trial=update_trial, reduce_trials=reduce_trials)
+    return SimpleNamespace(
+        TrialUpdate=TrialUpdate,
+        next_check=next_check,
+        next_refresh=next_refresh,
+        update_trial=update_trial,
+        reduce_trials=reduce_trials,
+    )

@@ -26,8 +26,15 @@ cfg = scaled_scene(preset("paper"), 50)
 for integrator, dt in (("rk4", 0.1), ("implicit", 10.0)):
     c = replace(cfg, numerics=replace(cfg.numerics, integrator=integrator, dt=dt))
     Simulation(c, [TrialSpec(c.scene.w_over_d, c.physics.g, 1)], "cpu").run(max_steps=2)
-for name in ("hopper.kernels.cg", "hopper.kernels.exact", "hopper.kernels.implicit", "hopper.kernels.lagged",
-             "hopper.kernels.neighbors", "hopper.kernels.step_end", "hopper.kernels.trial_state"):
+for name in (
+    "hopper.kernels.cg",
+    "hopper.kernels.exact",
+    "hopper.kernels.implicit",
+    "hopper.kernels.lagged",
+    "hopper.kernels.neighbors",
+    "hopper.kernels.step_end",
+    "hopper.kernels.trial_state",
+):
     for use_ptx in (False, True):
         for path in wp.compile_aot_module(name, arch=arch, use_ptx=use_ptx):
             print(path)

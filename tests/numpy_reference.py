@@ -71,7 +71,9 @@ def wall_forces(x, r, exit_half, angle_deg, half_width=None, floor_y=None, outle
     return out
 
 
-def velocity_system(x, r, g, exit_half, angle_deg, half_width=None, floor_y=None, coupling_range=1.0, c=1.0, b=1.0, outlet=False, law="linear"):
+def velocity_system(
+    x, r, g, exit_half, angle_deg, half_width=None, floor_y=None, coupling_range=1.0, c=1.0, b=1.0, outlet=False, law="linear"
+):
     """F (n, 2) and the dense matrix A = C + b L (n, n) of (C + b L) v = F."""
     contact, coupled = pair_forces(x, r, coupling_range)
     F = contact + wall_forces(x, r, exit_half, angle_deg, half_width, floor_y, outlet, law)

@@ -127,8 +127,9 @@ def test_fit_is_what_hopper_fit_prints(cli_archive, in_memory):
 def test_make_config_is_the_cli_configuration():
     from hopper.cli.sim import build_config
 
-    given = hopper.make_config("weeks2017", w_over_d=2.0, g=0.02, n_particles=50, dt=0.05, half_width=12.0,
-                               wall_angle_deg=40.0, max_time=100.0)
+    given = hopper.make_config(
+        "weeks2017", w_over_d=2.0, g=0.02, n_particles=50, dt=0.05, half_width=12.0, wall_angle_deg=40.0, max_time=100.0
+    )
     assert given == build_config("weeks2017", 50, 2.0, 0.02, 0.05, None, None, None, None, 100.0, 12.0, 40.0)
     assert hopper.make_config(half_width=None).scene.half_width is None
     assert hopper.make_config(clog_speed=1e-9).protocol.clog_speed == 1e-9
@@ -146,8 +147,9 @@ def test_sweep_gives_the_trials_hopper_sweep_archives(tmp_path):
     archive = hopper.sweep(out=tmp_path / "api.h5", **grid, **SCENE)
     assert isinstance(archive, hopper.Archive) and archive.sweep_summary.complete
     assert sorted(archive.trial_array["w_over_d"].tolist()) == [2.0, 3.0]
-    r = runner.invoke(app, ["sweep", *CLI_SCENE, "--w-over-d", "2.0,3.0", "--trials", "1", "--seed", "5",
-                            "--out", str(tmp_path / "cli.h5")])
+    r = runner.invoke(
+        app, ["sweep", *CLI_SCENE, "--w-over-d", "2.0,3.0", "--trials", "1", "--seed", "5", "--out", str(tmp_path / "cli.h5")]
+    )
     assert r.exit_code == 0, r.output
     cli = hopper.open_archive(tmp_path / "cli.h5")
     order = np.argsort(cli.trial_array["w_over_d"]), np.argsort(archive.trial_array["w_over_d"])

@@ -232,10 +232,7 @@ def test_contact_forces_follow_the_force_law():
     c = contact_forces(x, r, g)
     assert c.pairs.tolist() == [[0, 1]]
     assert c.pair_force == pytest.approx([0.1])
-    walls = {
-        (int(i), int(k)): (float(f), int(s))
-        for i, k, f, s in zip(c.wall_disk, c.wall_kind, c.wall_force, c.wall_side)
-    }
+    walls = {(int(i), int(k)): (float(f), int(s)) for i, k, f, s in zip(c.wall_disk, c.wall_kind, c.wall_force, c.wall_side)}
     assert walls == {
         (2, SLANTED): (pytest.approx(0.25), LEFT),
         (3, SIDE): (pytest.approx(0.5), LEFT),

@@ -51,26 +51,50 @@ PROVENANCE = {
 }
 
 
-def make_result(rng: np.random.Generator, seed: int, w_over_d: float = 1.6, g: float = 1e-2,
-                outcome: str = CLOGGED, n_particles: int = N0) -> TrialResult:
+def make_result(
+    rng: np.random.Generator, seed: int, w_over_d: float = 1.6, g: float = 1e-2, outcome: str = CLOGGED, n_particles: int = N0
+) -> TrialResult:
     """A TrialResult with random but self-consistent arrays."""
     n_remaining = 0 if outcome == DRAINED else int(rng.integers(1, n_particles))
     exit_times = np.full(n_particles, np.nan)
     exited = rng.permutation(n_particles)[: n_particles - n_remaining]
     exit_times[exited] = np.sort(rng.uniform(0, 1e4, len(exited)))
     remaining = np.setdiff1d(np.arange(n_particles), exited).astype(np.int32)
-    arch = rng.choice(remaining, size=min(3, n_remaining), replace=False).astype(np.int32) if outcome == CLOGGED else np.zeros(0, np.int32)
+    arch = (
+        rng.choice(remaining, size=min(3, n_remaining), replace=False).astype(np.int32)
+        if outcome == CLOGGED
+        else np.zeros(0, np.int32)
+    )
     return TrialResult(
-        seed=seed, w_over_d=w_over_d, g=g, n_particles=n_particles, outcome=outcome,
-        n_remaining=n_remaining, n_exited=len(exited), t_end=float(rng.uniform(1, 1e4)),
-        t_settle=float(rng.uniform(1, 100)), steps=int(rng.integers(1, 10**9)),
-        force_evals=int(rng.integers(1, 10**10)), cg_iters=int(rng.integers(0, 10**11)),
-        wall_time=float(rng.uniform(0, 100)), exit_times=exit_times, final_ids=remaining,
-        final_positions=rng.normal(size=(n_remaining, 2)) * 10, final_radii=rng.uniform(0.7, 1.3, n_remaining),
+        seed=seed,
+        w_over_d=w_over_d,
+        g=g,
+        n_particles=n_particles,
+        outcome=outcome,
+        n_remaining=n_remaining,
+        n_exited=len(exited),
+        t_end=float(rng.uniform(1, 1e4)),
+        t_settle=float(rng.uniform(1, 100)),
+        steps=int(rng.integers(1, 10**9)),
+        force_evals=int(rng.integers(1, 10**10)),
+        cg_iters=int(rng.integers(0, 10**11)),
+        wall_time=float(rng.uniform(0, 100)),
+        exit_times=exit_times,
+        final_ids=remaining,
+        final_positions=rng.normal(size=(n_remaining, 2)) * 10,
+        final_radii=rng.uniform(0.7, 1.3, n_remaining),
         arch_ids=arch,
         # where the clog certificate held first, in a threshold run that went on (clogs only)
-        **({"t_certified": float(rng.uniform(1, 1e4)), "steps_certified": int(rng.integers(1, 10**8)),
-            "n_left_certified": n_remaining, "arch_certified": 1} if outcome == CLOGGED else {}),
+        **(
+            {
+                "t_certified": float(rng.uniform(1, 1e4)),
+                "steps_certified": int(rng.integers(1, 10**8)),
+                "n_left_certified": n_remaining,
+                "arch_certified": 1,
+            }
+            if outcome == CLOGGED
+            else {}
+        ),
     )
 
 
@@ -83,9 +107,24 @@ def two_conditions(seed: int = 0) -> list[TrialResult]:
 
 
 def assert_same_result(a: TrialResult, b: TrialResult) -> None:
-    for name in ("seed", "w_over_d", "g", "n_particles", "outcome", "n_remaining", "n_exited", "t_end",
-                 "t_settle", "steps", "force_evals", "cg_iters", "wall_time", "steps_certified", "n_left_certified",
-                 "arch_certified"):
+    for name in (
+        "seed",
+        "w_over_d",
+        "g",
+        "n_particles",
+        "outcome",
+        "n_remaining",
+        "n_exited",
+        "t_end",
+        "t_settle",
+        "steps",
+        "force_evals",
+        "cg_iters",
+        "wall_time",
+        "steps_certified",
+        "n_left_certified",
+        "arch_certified",
+    ):
         assert getattr(a, name) == getattr(b, name), name
     np.testing.assert_array_equal(a.t_certified, b.t_certified)  # NaN (never) == NaN here
     np.testing.assert_array_equal(a.exit_times, b.exit_times)  # NaN == NaN here
@@ -110,7 +149,9 @@ def test_round_trip_every_column_and_ragged_array(path):
     assert c.appends == [{**PROVENANCE, "n_trials": len(results), **tuning_provenance(CONFIG)}]
     assert c.creator == {"name": "hopper", "version": "0.1.0"}
     assert c.n_trials == len(results)
-    assert set(c.trials) == set(TRIAL_COLUMNS) | set(INDEX_COLUMNS) | set(FRAME_COLUMNS) | set(TRAJECTORY_COLUMNS) | set(CERTIFICATE_COLUMNS)
+    assert set(c.trials) == set(TRIAL_COLUMNS) | set(INDEX_COLUMNS) | set(FRAME_COLUMNS) | set(TRAJECTORY_COLUMNS) | set(
+        CERTIFICATE_COLUMNS
+    )
     assert c.trials["n_frames"].tolist() == [0] * len(results)
     for k, r in enumerate(results):
         assert_same_result(c.result(k), r)
@@ -151,11 +192,11 @@ def test_layout_readable_with_plain_h5py(path):
         t = f["trials"]
         k = 1
         o, n = t["exit_times_offset"][k], t["n_particles"][k]
-        np.testing.assert_array_equal(f["observables/exit_times"][o:o + n], results[k].exit_times)
+        np.testing.assert_array_equal(f["observables/exit_times"][o : o + n], results[k].exit_times)
         o, n = t["final_offset"][k], t["n_remaining"][k]
-        np.testing.assert_array_equal(f["particles/final/position"][o:o + n], results[k].final_positions)
+        np.testing.assert_array_equal(f["particles/final/position"][o : o + n], results[k].final_positions)
         o, n = t["arch_offset"][k], t["arch_size"][k]
-        np.testing.assert_array_equal(f["particles/arch/ids"][o:o + n], results[k].arch_ids)
+        np.testing.assert_array_equal(f["particles/arch/ids"][o : o + n], results[k].arch_ids)
 
 
 def test_append_to_existing_file_and_other_condition(path):
@@ -211,7 +252,9 @@ def test_refuses_duplicate_trial(path):
 def test_refuses_different_configuration(path):
     append_trials(path, CONFIG, two_conditions()[:1], PROVENANCE)
     other = replace(CONFIG, numerics=Numerics(dt=0.05))
-    with pytest.raises(ArchiveError, match=r"made with a different configuration \(numerics.dt: 0.1 in the archive, 0.05 given\)"):
+    with pytest.raises(
+        ArchiveError, match=r"made with a different configuration \(numerics.dt: 0.1 in the archive, 0.05 given\)"
+    ):
         append_trials(path, other, [], PROVENANCE)
     with pytest.raises(ArchiveError, match="different configuration"):
         append_trials(path, other, two_conditions()[1:2], PROVENANCE)
@@ -284,9 +327,19 @@ def test_newer_minor_version_reads_but_is_not_appended(path):
         append_trials(path, CONFIG, results[2:3], PROVENANCE)
 
 
-@pytest.mark.parametrize("missing", ["trials/n_out", "observables/exit_times", "particles/final/position",
-                                     "trials/n_frames", "particles/frames/position", "particles/frames/radius",
-                                     "trials/trajectory_frames", "trials/t_certified"])
+@pytest.mark.parametrize(
+    "missing",
+    [
+        "trials/n_out",
+        "observables/exit_times",
+        "particles/final/position",
+        "trials/n_frames",
+        "particles/frames/position",
+        "particles/frames/radius",
+        "trials/trajectory_frames",
+        "trials/t_certified",
+    ],
+)
 def test_missing_required_dataset(path, missing):
     append_trials(path, CONFIG, two_conditions()[:2], PROVENANCE)
     with h5py.File(path, "r+") as f:
@@ -314,8 +367,9 @@ def with_frames(r: TrialResult, rng: np.random.Generator, n_frames: int, config:
     frames = (rng.normal(size=(n_frames, r.n_particles, 2)) * 10).astype(np.float32)
     for i in range(n_frames):
         frames[i, : i * 2] = np.nan
-    return replace(r, final_radii=radii[r.final_ids], frames=frames,
-                   frame_steps=(np.arange(1, n_frames + 1) * 250).astype(np.int64))
+    return replace(
+        r, final_radii=radii[r.final_ids], frames=frames, frame_steps=(np.arange(1, n_frames + 1) * 250).astype(np.int64)
+    )
 
 
 def assert_same_frames(c, k: int, r: TrialResult, n0: int = N0) -> None:
@@ -358,7 +412,10 @@ def test_round_trip_with_and_without_frames(path):
     # the recipe of docs/archive.md, with h5py only: one H5MD particles group per trial with frames
     with h5py.File(path, "r") as f:
         assert sorted(name for name in f["particles"] if name.startswith("trial_")) == [
-            "trial_000000", "trial_000002", "trial_000005"]
+            "trial_000000",
+            "trial_000002",
+            "trial_000005",
+        ]
         g = f["particles/trial_000005"]
         assert g.attrs["trial"] == 5 and g.attrs["seed"] == results[5].seed
         np.testing.assert_array_equal(g["position/value"][...], results[5].frames)  # (n_frames, N0, 2), NaN: gone
@@ -448,9 +505,9 @@ def flat_frames(path: str, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     with h5py.File(path, "r") as f:
         t = f["trials"]
         o, n = t["frames_offset"][k], t["n_frames"][k]
-        positions, steps = f["particles/frames/position"][o:o + n], f["particles/frames/step"][o:o + n]
+        positions, steps = f["particles/frames/position"][o : o + n], f["particles/frames/step"][o : o + n]
         o = t["frame_radii_offset"][k]
-        radii = f["particles/frames/radius"][o:o + t["n_particles"][k]] if n else np.zeros(0)
+        radii = f["particles/frames/radius"][o : o + t["n_particles"][k]] if n else np.zeros(0)
     return positions, steps, radii
 
 
@@ -516,9 +573,11 @@ def test_inconsistent_trajectory_fails_to_open(path, damage):
             f["particles/trial_000001/position/step"].resize((1,))
         else:
             f["trials/trajectory_frames"][0] = 5
-    message = {"missing": "missing the required dataset /particles/trial_000001/position/time",
-               "shape": r"inconsistent: /particles/trial_000001/position/step has shape \(1,\), expected \(2,\)",
-               "count": r"inconsistent: /particles/trial_000000/position/value has shape"}[damage]
+    message = {
+        "missing": "missing the required dataset /particles/trial_000001/position/time",
+        "shape": r"inconsistent: /particles/trial_000001/position/step has shape \(1,\), expected \(2,\)",
+        "count": r"inconsistent: /particles/trial_000000/position/value has shape",
+    }[damage]
     with pytest.raises(ArchiveError, match=message):
         open_archive(path)
 
@@ -544,7 +603,9 @@ def test_schema_1_0_file_reads_with_empty_frames(path):
     make_schema_1_0(path)
     c = open_archive(path)
     assert c.schema_version == (1, 0)
-    assert set(c.trials) == set(TRIAL_COLUMNS) | set(INDEX_COLUMNS) | set(FRAME_COLUMNS) | set(TRAJECTORY_COLUMNS) | set(CERTIFICATE_COLUMNS)
+    assert set(c.trials) == set(TRIAL_COLUMNS) | set(INDEX_COLUMNS) | set(FRAME_COLUMNS) | set(TRAJECTORY_COLUMNS) | set(
+        CERTIFICATE_COLUMNS
+    )
     assert c.trials["n_frames"].tolist() == [0] * len(results)
     for k, r in enumerate(results):
         assert_same_result(c.result(k), before_1_3(r))
@@ -611,8 +672,11 @@ def _big_archive(path: str) -> dict[str, object]:
 
 def _contents(c) -> dict[str, object]:
     return {
-        "config_json": c.config_json, "provenance": c.provenance, "appends": c.appends,
-        "creator": c.creator, "author": c.author,
+        "config_json": c.config_json,
+        "provenance": c.provenance,
+        "appends": c.appends,
+        "creator": c.creator,
+        "author": c.author,
         **{f"ragged/{k}": v for k, v in c.ragged.items()},
         **{f"trials/{k}": v for k, v in c.trials.items()},
     }
@@ -768,8 +832,9 @@ def test_concurrent_writers_lose_nothing(tmp_path):
     path = str(tmp_path / "shared.h5")
     script = tmp_path / "writer.py"
     script.write_text(WRITER)
-    procs = [subprocess.Popen([sys.executable, str(script), path, str(first), "4"], stdout=subprocess.DEVNULL)
-             for first in (0, 10_000)]
+    procs = [
+        subprocess.Popen([sys.executable, str(script), path, str(first), "4"], stdout=subprocess.DEVNULL) for first in (0, 10_000)
+    ]
     assert [p.wait() for p in procs] == [0, 0]
     assert _check_written(path) == 2 * 4 * 5
 

@@ -79,7 +79,12 @@ def test_cli_accuracy_smoke(tmp_path):
     doc = json.loads((out / "bench_accuracy.json").read_text())
     assert (out / "bench_accuracy.png").stat().st_size > 10_000
     labels = [row["label"] for row in doc["rows"]]
-    assert labels == ["rk4 dt=0.1 exact tol=1e-08", "rk4 dt=0.1 lagged", "euler dt=0.1 exact tol=1e-08", "rk4 dt=0.1 exact tol=1e-06 f32"]
+    assert labels == [
+        "rk4 dt=0.1 exact tol=1e-08",
+        "rk4 dt=0.1 lagged",
+        "euler dt=0.1 exact tol=1e-08",
+        "rk4 dt=0.1 exact tol=1e-06 f32",
+    ]
     for row in doc["rows"]:
         t = row["trajectory"]
         assert t["status"] == "ok" and t["max_error"] >= 0 and t["force_evals"] > 0

@@ -133,4 +133,3 @@ def test_bad_input_is_one_line(tmp_path):
     assert r.exit_code == 2
     assert "not a whole number of steps" in r.output
     assert "Traceback" not in r.output
-

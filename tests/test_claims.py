@@ -35,7 +35,9 @@ def test_the_page_is_what_the_archives_give(computed):
     have = (DOCS / "reproduction.md").read_text(encoding="utf-8").splitlines()
     want = C.render_markdown(results, spec).splitlines()
     for k, (a, b) in enumerate(zip(have, want)):
-        assert a == b, f"docs/reproduction.md line {k + 1} disagrees with the archives ({REGENERATE}):\n  page:       {a}\n  recomputed: {b}"
+        assert a == b, (
+            f"docs/reproduction.md line {k + 1} disagrees with the archives ({REGENERATE}):\n  page:       {a}\n  recomputed: {b}"
+        )
     assert len(have) == len(want), f"docs/reproduction.md has {len(have)} lines, the archives give {len(want)} ({REGENERATE})"
 
 
@@ -46,7 +48,9 @@ def test_claims_json_holds_the_recomputed_numbers(computed):
     assert sorted(have) == sorted(c["id"] for c in want)
     for c in want:
         for key in ("paper", "hopper", "comparison", "compared", "archives", "digest"):
-            assert C._close(have[c["id"]][key], c[key]), f"docs/claims.json: claim {c['id']}'s {key} disagrees with the archives ({REGENERATE})"
+            assert C._close(have[c["id"]][key], c[key]), (
+                f"docs/claims.json: claim {c['id']}'s {key} disagrees with the archives ({REGENERATE})"
+            )
 
 
 def test_the_page_table_is_rendered_from_claims_json(computed):
@@ -112,8 +116,15 @@ def test_mean_n_left_given_clog_matches_draws_from_the_model():
 
 
 def test_number_formatting():
-    assert [C.num(v) for v in (0.04, 0.0055, 0.0003, 1.5e-6, -0.0036, 0.0101, 5.45e-23)] == \
-        ["0.040", "0.0055", "0.00030", "1.5e-6", "−0.0036", "0.010", "5.5e-23"]
+    assert [C.num(v) for v in (0.04, 0.0055, 0.0003, 1.5e-6, -0.0036, 0.0101, 5.45e-23)] == [
+        "0.040",
+        "0.0055",
+        "0.00030",
+        "1.5e-6",
+        "−0.0036",
+        "0.010",
+        "5.5e-23",
+    ]
     assert [C.g_text(g) for g in (1e-2, 3e-3, 1e-4)] == ["1e-2", "3e-3", "1e-4"]
     assert [C.wd(w) for w in (2.0, 1.25, 3)] == ["2.0", "1.25", "3.0"]
 
@@ -154,8 +165,11 @@ paper = {{ value = 1.0, text = "1" }}
 
 def _small_spec(tmp_path: Path) -> Path:
     spec = tmp_path / "claims.toml"
-    spec.write_text(SMALL_SPEC.format(a=REPO / "archive" / "cpu_N100_X30_g1e-2.h5",
-                                      b=REPO / "archive" / "crosscheck" / "cpu_N100_X30_g1e-2_implicit_dt1.h5"))
+    spec.write_text(
+        SMALL_SPEC.format(
+            a=REPO / "archive" / "cpu_N100_X30_g1e-2.h5", b=REPO / "archive" / "crosscheck" / "cpu_N100_X30_g1e-2_implicit_dt1.h5"
+        )
+    )
     return spec
 
 
@@ -190,14 +204,17 @@ def test_claims_command_writes_then_check_catches_every_edit(tmp_path):
     assert C.check_claims(spec, out) == []
 
 
-@pytest.mark.parametrize("edit, message", [
-    (lambda s: s.replace('statistic = "p_clog"', 'statistic = "p_clogg"'), "unknown statistic 'p_clogg'"),
-    (lambda s: s.replace("cpu_N100_X30_g1e-2.h5", "nowhere.h5"), "no such archive"),
-    (lambda s: s.replace("w_over_d = 1.25, g = 1e-2", "g = 1e-2"), "missing w_over_d"),
-    (lambda s: s.replace('campaign = "rk4"\ncompare', 'campaign = "rk5"\ncompare'), "no campaign 'rk5'"),
-    (lambda s: s.replace("[[claims]]", "[[claims"), "not valid TOML"),
-    (lambda s: s.replace("w_over_d = 1.25", "w_over_d = 1.3"), "no trials at w/d = 1.3"),
-])
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (lambda s: s.replace('statistic = "p_clog"', 'statistic = "p_clogg"'), "unknown statistic 'p_clogg'"),
+        (lambda s: s.replace("cpu_N100_X30_g1e-2.h5", "nowhere.h5"), "no such archive"),
+        (lambda s: s.replace("w_over_d = 1.25, g = 1e-2", "g = 1e-2"), "missing w_over_d"),
+        (lambda s: s.replace('campaign = "rk4"\ncompare', 'campaign = "rk5"\ncompare'), "no campaign 'rk5'"),
+        (lambda s: s.replace("[[claims]]", "[[claims"), "not valid TOML"),
+        (lambda s: s.replace("w_over_d = 1.25", "w_over_d = 1.3"), "no trials at w/d = 1.3"),
+    ],
+)
 def test_a_bad_spec_is_one_line_and_writes_nothing(tmp_path, edit, message):
     spec = _small_spec(tmp_path)
     spec.write_text(edit(spec.read_text()))

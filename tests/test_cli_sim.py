@@ -128,7 +128,9 @@ def test_bad_input_is_one_line_nonzero_and_no_file(tmp_path, monkeypatch, args, 
 
 
 def test_bench_speed_prints_particle_steps_and_writes_json(tmp_path):
-    r = runner.invoke(app, ["bench", "speed", "--particles", "100", "--solvers", "lagged", "--steps", "20", "--out", str(tmp_path)])
+    r = runner.invoke(
+        app, ["bench", "speed", "--particles", "100", "--solvers", "lagged", "--steps", "20", "--out", str(tmp_path)]
+    )
     assert r.exit_code == 0, r.output
     assert "particle-steps/s" in r.output
     rows = json.loads((tmp_path / "bench_speed.json").read_text())["rows"]
@@ -145,11 +147,16 @@ def test_explicit_dt_limit_matches_linear_theory_and_sim_warns_past_it(tmp_path)
     from hopper.engine import explicit_dt_limit
 
     cfg = preset("paper")
-    limits = {i: explicit_dt_limit(replace(cfg, numerics=replace(cfg.numerics, integrator=i))) for i in ("euler", "heun", "rk4", "implicit")}
+    limits = {
+        i: explicit_dt_limit(replace(cfg, numerics=replace(cfg.numerics, integrator=i)))
+        for i in ("euler", "heun", "rk4", "implicit")
+    }
     assert limits["euler"] == pytest.approx(2.0 * 0.7**3) and limits["heun"] == limits["euler"]
     assert limits["rk4"] == pytest.approx(2.785293563405282 * 0.7**3)
     assert limits["implicit"] == float("inf")
-    r = runner.invoke(app, ["sim", *TINY, "--w-over-d", "3", "--dt", "1.0", "--integrator", "rk4", "--out", str(tmp_path / "w.h5")])
+    r = runner.invoke(
+        app, ["sim", *TINY, "--w-over-d", "3", "--dt", "1.0", "--integrator", "rk4", "--out", str(tmp_path / "w.h5")]
+    )
     assert "stability limit" in r.output
     r = runner.invoke(app, ["sim", *TINY, "--w-over-d", "3", "--out", str(tmp_path / "ok.h5")])
     assert r.exit_code == 0 and "stability limit" not in r.output

@@ -24,9 +24,18 @@ def window_rates(metric, times=None, n_in=None):
     times = np.arange(len(metric), dtype=np.float64) if times is None else np.asarray(times, dtype=np.float64)
     n_in = np.full(len(metric), 40, dtype=np.int32) if n_in is None else np.asarray(n_in, dtype=np.int32)
     rate = wp.zeros(len(metric), dtype=wp.float64, device="cpu")
-    wp.launch(k.window_probe, dim=1, inputs=[wp.array(metric, dtype=wp.float64, device="cpu"),
-                                             wp.array(times, dtype=wp.float64, device="cpu"),
-                                             wp.array(n_in, dtype=wp.int32, device="cpu"), c, rate], device="cpu")
+    wp.launch(
+        k.window_probe,
+        dim=1,
+        inputs=[
+            wp.array(metric, dtype=wp.float64, device="cpu"),
+            wp.array(times, dtype=wp.float64, device="cpu"),
+            wp.array(n_in, dtype=wp.int32, device="cpu"),
+            c,
+            rate,
+        ],
+        device="cpu",
+    )
     return rate.numpy()
 
 
@@ -135,9 +144,14 @@ def test_the_cli_takes_the_clog_test_and_refuses_an_unknown_one(tmp_path):
 
     r = CliRunner().invoke(app, ["sim", "-n", "20", "--clog-test", "never", "--out", str(tmp_path / "x.h5")])
     assert r.exit_code != 0 and "unknown clog test 'never'" in r.output
-    r = CliRunner().invoke(app, ["sweep", "-n", "20", "--clog-test", "threshold,never", "--dry-run", "--out", str(tmp_path / "y.h5")])
+    r = CliRunner().invoke(
+        app, ["sweep", "-n", "20", "--clog-test", "threshold,never", "--dry-run", "--out", str(tmp_path / "y.h5")]
+    )
     assert r.exit_code != 0 and "unknown clog test 'never'" in r.output
-    r = CliRunner().invoke(app, ["sweep", "-n", "20", "--clog-test", "threshold,certified", "--dry-run",
-                                 "--out", str(tmp_path / "z.h5")], env={"COLUMNS": "200"})
+    r = CliRunner().invoke(
+        app,
+        ["sweep", "-n", "20", "--clog-test", "threshold,certified", "--dry-run", "--out", str(tmp_path / "z.h5")],
+        env={"COLUMNS": "200"},
+    )
     assert r.exit_code == 0, r.output
     assert "z_clog_test-threshold.h5" in r.output and "z_clog_test-certified.h5" in r.output

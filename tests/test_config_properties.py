@@ -39,7 +39,9 @@ from hopper.config import (
 from hopper.outcomes import CLOGGED, TrialResult
 from hopper.sweep import FIELD_KINDS, SweepError, parse_values, spec_from_toml, toml_values
 
-PROFILE = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+PROFILE = settings(
+    max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture]
+)
 
 
 def pos(lo: float, hi: float):

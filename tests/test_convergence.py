@@ -67,7 +67,12 @@ def test_lagged_and_exact_agree_where_one_sweep_is_exact():
     errs = {}
     for solver in ("exact", "lagged"):
         for dt in (0.1, 0.05):
-            sim = constructed(config(2, solver=solver, dt=dt, tol=1e-14, settle_speed=1e-300), [[-s0 / 2, 60.0], [s0 / 2, 60.0]], [1.0, 1.0], g=1e-12)
+            sim = constructed(
+                config(2, solver=solver, dt=dt, tol=1e-14, settle_speed=1e-300),
+                [[-s0 / 2, 60.0], [s0 / 2, 60.0]],
+                [1.0, 1.0],
+                g=1e-12,
+            )
             sim.run(max_steps=int(round(T / dt)))
             p = sim.state.x.numpy()
             errs[solver, dt] = abs(p[1, 0] - p[0, 0] - (2 - (2 - s0) * math.exp(-T / 3)))

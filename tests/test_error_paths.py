@@ -80,7 +80,9 @@ def test_sim_refuses_an_unwritable_out_before_simulating(tmp_path, a_file, no_si
     ],
 )
 @pytest.mark.parametrize("dry_run", [False, True])
-def test_sweep_refuses_unwritable_outputs_before_running_even_in_a_dry_run(tmp_path, monkeypatch, a_file, no_simulation, args, message, dry_run):
+def test_sweep_refuses_unwritable_outputs_before_running_even_in_a_dry_run(
+    tmp_path, monkeypatch, a_file, no_simulation, args, message, dry_run
+):
     monkeypatch.chdir(tmp_path)
     (tmp_path / "dir.h5").mkdir()
     before = sorted(tmp_path.iterdir())
@@ -250,7 +252,10 @@ def test_a_sweep_stopped_before_writing_anything_removes_its_lock(tmp_path, monk
         (["--g", "1e-300"], "one trial of 20 particles would take ~"),
         (["--tol", "1e-300", "--solver", "exact"], "tol = 1e-300 is below what conjugate gradients can reach in float64"),
         (["--particles", "5000000"], "every trial would end as a timeout before its exit opened"),
-        (["--particles", "10000000", "--trials", "4096", "--batch", "4096"], "4096 trial(s) of 10,000,000 particles at once need at least"),
+        (
+            ["--particles", "10000000", "--trials", "4096", "--batch", "4096"],
+            "4096 trial(s) of 10,000,000 particles at once need at least",
+        ),
     ],
 )
 def test_sim_refuses_physically_meaningless_values_with_the_reason(tmp_path, no_simulation, args, message):
@@ -312,8 +317,11 @@ def test_memory_beyond_the_device_is_refused(monkeypatch):
 
     monkeypatch.setattr(limits, "_machine_memory", lambda device: (1e9, "a 1 GB test machine's memory"))
     limits.check_feasible(preset("paper"), 4096, "cuda", batch=2)  # 1,600 particles at once: 0.8 MB
-    with pytest.raises(ConfigError, match=r"4096 trial\(s\) of 800 particles at once need at least 1.64 GB .*"
-                                          r"more than a 1 GB test machine's memory"):
+    with pytest.raises(
+        ConfigError,
+        match=r"4096 trial\(s\) of 800 particles at once need at least 1.64 GB .*"
+        r"more than a 1 GB test machine's memory",
+    ):
         limits.check_feasible(preset("paper"), 4096, "cuda")
 
 
@@ -322,8 +330,11 @@ def test_memory_beyond_the_device_is_refused(monkeypatch):
 
 def test_sweep_warns_of_dt_past_the_stability_limit_up_front(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    r = runner.invoke(app, ["sweep", *TINY, "-w", "0.6", "--dt", "1.0", "--integrator", "rk4", "--out", "s.h5", "--dry-run"],
-                      env={"COLUMNS": "1000"})
+    r = runner.invoke(
+        app,
+        ["sweep", *TINY, "-w", "0.6", "--dt", "1.0", "--integrator", "rk4", "--out", "s.h5", "--dry-run"],
+        env={"COLUMNS": "1000"},
+    )
     assert r.exit_code == 0, r.output
     assert "warning: dt = 1 is past rk4's linear stability limit" in r.output
 
@@ -355,7 +366,9 @@ def test_compare_of_campaigns_with_no_shared_condition_fails_in_one_line(tmp_pat
     a, b = tmp_path / "a.h5", tmp_path / "b.h5"
     append_trials(a, CONFIG, [make_result(rng, s, 1.6, 1e-2) for s in range(2)], PROVENANCE)
     append_trials(b, CONFIG, [make_result(rng, s, 2.4, 1e-2) for s in range(2)], PROVENANCE)
-    one_line(runner.invoke(app, ["compare", str(a), str(b)], env={"COLUMNS": "1000"}),
-             "share no condition (w/d, g, N), so there is nothing to compare: A holds w/d=1.6 g=0.01 N=40; "
-             "B holds w/d=2.4 g=0.01 N=40")
+    one_line(
+        runner.invoke(app, ["compare", str(a), str(b)], env={"COLUMNS": "1000"}),
+        "share no condition (w/d, g, N), so there is nothing to compare: A holds w/d=1.6 g=0.01 N=40; "
+        "B holds w/d=2.4 g=0.01 N=40",
+    )
     assert runner.invoke(app, ["compare", str(a), str(a)]).exit_code == 0

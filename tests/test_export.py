@@ -109,16 +109,19 @@ def test_a_schema_1_1_archive_exports_too(tmp_path):
         np.testing.assert_array_equal(trajectory[0].particles.position[:, :2], positions[0][present])
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--trial", "1"], "trial 1 of {archive} holds no frames (trials with frames: 0)"),
-    (["--trial", "7"], "trial 7 is not in {archive}: it holds 2 trial(s) (0 to 1)"),
-    (["--trial", "-1"], "trial -1 is not in {archive}"),
-    (["--trial", "0", "--format", "pdb"], "unknown format 'pdb'; choose one of: gsd, xyz"),
-    (["--trial", "0", "--out", "{tmp}/t.dat"], "cannot tell the format from 't.dat'"),
-    (["--trial", "0", "--out", "{tmp}/no/such/t.gsd"], "cannot write {tmp}/no/such/t.gsd: No such file or directory"),
-    (["--trial", "0", "--out", "{tmp}/folder.gsd"], "cannot write {tmp}/folder.gsd: it is a folder"),
-    (["--trial", "0", "--format", "xyz", "--out", "{tmp}/no/such/t.xyz"], "cannot write"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--trial", "1"], "trial 1 of {archive} holds no frames (trials with frames: 0)"),
+        (["--trial", "7"], "trial 7 is not in {archive}: it holds 2 trial(s) (0 to 1)"),
+        (["--trial", "-1"], "trial -1 is not in {archive}"),
+        (["--trial", "0", "--format", "pdb"], "unknown format 'pdb'; choose one of: gsd, xyz"),
+        (["--trial", "0", "--out", "{tmp}/t.dat"], "cannot tell the format from 't.dat'"),
+        (["--trial", "0", "--out", "{tmp}/no/such/t.gsd"], "cannot write {tmp}/no/such/t.gsd: No such file or directory"),
+        (["--trial", "0", "--out", "{tmp}/folder.gsd"], "cannot write {tmp}/folder.gsd: it is a folder"),
+        (["--trial", "0", "--format", "xyz", "--out", "{tmp}/no/such/t.xyz"], "cannot write"),
+    ],
+)
 def test_bad_requests_are_one_line_and_leave_no_file(archive, tmp_path, monkeypatch, args, message):
     monkeypatch.chdir(tmp_path)
     (tmp_path / "folder.gsd").mkdir()
@@ -150,8 +153,24 @@ def test_sim_then_export_end_to_end(tmp_path, monkeypatch):
     """A real run: `hopper sim --save-every`, then `hopper export` with the default
     name; particles only leave, every disk stays in the box."""
     monkeypatch.chdir(tmp_path)
-    tiny = ["--particles", "30", "--g", "0.05", "--half-width", "8", "--solver", "lagged", "--workers", "1",
-            "--w-over-d", "3.0", "--save-every", "500", "--out", "run.h5"]
+    tiny = [
+        "--particles",
+        "30",
+        "--g",
+        "0.05",
+        "--half-width",
+        "8",
+        "--solver",
+        "lagged",
+        "--workers",
+        "1",
+        "--w-over-d",
+        "3.0",
+        "--save-every",
+        "500",
+        "--out",
+        "run.h5",
+    ]
     assert runner.invoke(app, ["sim", *tiny]).exit_code == 0
     r = runner.invoke(app, ["export", "run.h5", "--trial", "0"])
     assert r.exit_code == 0, r.output

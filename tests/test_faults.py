@@ -257,6 +257,7 @@ def test_a_sim_whose_disk_fills_keeps_the_trials_it_archived(tmp_path, monkeypat
 
 # -- damaged bytes: one clear error, never a wrong number -----------------------------------------
 
+
 class Pristine:
     """A small archive's bytes, every value read from it, and what `hopper info`
     prints for it (a short repr: hypothesis prints its arguments)."""
@@ -314,14 +315,19 @@ def _everything(c) -> dict:
 
 def _same(a, b) -> bool:
     if isinstance(a, np.ndarray):
-        return isinstance(b, np.ndarray) and a.dtype == b.dtype and a.shape == b.shape and np.array_equal(
-            a, b, equal_nan=a.dtype.kind in "fc"
+        return (
+            isinstance(b, np.ndarray)
+            and a.dtype == b.dtype
+            and a.shape == b.shape
+            and np.array_equal(a, b, equal_nan=a.dtype.kind in "fc")
         )
     return a == b
 
 
 damage = st.one_of(
-    st.tuples(st.just("flip"), st.lists(st.tuples(st.floats(0, 1, exclude_max=True), st.integers(1, 255)), min_size=1, max_size=8)),
+    st.tuples(
+        st.just("flip"), st.lists(st.tuples(st.floats(0, 1, exclude_max=True), st.integers(1, 255)), min_size=1, max_size=8)
+    ),
     st.tuples(st.just("truncate"), st.floats(0, 1, exclude_max=True)),
     st.tuples(st.just("overwrite"), st.floats(0, 1, exclude_max=True), st.binary(min_size=1, max_size=64)),
 )
@@ -333,7 +339,7 @@ def _damaged(data: bytes, how) -> bytes:
         for where, mask in how[1]:
             buf[int(where * len(buf))] ^= mask
     elif how[0] == "truncate":
-        del buf[int(how[1] * len(buf)):]
+        del buf[int(how[1] * len(buf)) :]
     else:
         at = int(how[1] * len(buf))
         buf[at : at + len(how[2])] = how[2][: len(buf) - at]
@@ -360,9 +366,10 @@ def _check_damaged(tmp_path: Path, pristine: Pristine, how, cli: bool = True) ->
     if cli:
         code, output = _info(probe)
         lines = [line for line in output.strip().splitlines() if line.strip()]
-        assert (code == 2 and len(lines) == 1 and lines[0].startswith("error: ")) or (
-            code == 0 and output == pristine.info
-        ), (how, output)
+        assert (code == 2 and len(lines) == 1 and lines[0].startswith("error: ")) or (code == 0 and output == pristine.info), (
+            how,
+            output,
+        )
     return verdict
 
 

@@ -61,12 +61,28 @@ def results_of(table) -> list[TrialResult]:
         n0, left, arch = int(table["n_particles"][i]), int(table["n_remaining"][i]), int(table["arch_size"][i])
         exit_times = np.full(n0, np.nan)
         exit_times[: n0 - left] = np.arange(n0 - left, dtype=float)
-        out.append(TrialResult(
-            seed=int(table["seed"][i]), w_over_d=float(table["w_over_d"][i]), g=float(table["g"][i]), n_particles=n0,
-            outcome=str(table["outcome"][i]), n_remaining=left, n_exited=n0 - left, t_end=1.0, t_settle=1.0, steps=1,
-            force_evals=4, cg_iters=0, wall_time=0.0, exit_times=exit_times,
-            final_ids=np.arange(n0 - left, n0, dtype=np.int32), final_positions=np.zeros((left, 2)),
-            final_radii=np.ones(left), arch_ids=np.arange(arch, dtype=np.int32)))
+        out.append(
+            TrialResult(
+                seed=int(table["seed"][i]),
+                w_over_d=float(table["w_over_d"][i]),
+                g=float(table["g"][i]),
+                n_particles=n0,
+                outcome=str(table["outcome"][i]),
+                n_remaining=left,
+                n_exited=n0 - left,
+                t_end=1.0,
+                t_settle=1.0,
+                steps=1,
+                force_evals=4,
+                cg_iters=0,
+                wall_time=0.0,
+                exit_times=exit_times,
+                final_ids=np.arange(n0 - left, n0, dtype=np.int32),
+                final_positions=np.zeros((left, 2)),
+                final_radii=np.ones(left),
+                arch_ids=np.arange(arch, dtype=np.int32),
+            )
+        )
     return out
 
 
@@ -105,8 +121,15 @@ def test_fit_prints_tables_and_writes_files(archive_path, tmp_path):
     out = tmp_path / "fit"
     result = invoke("fit", archive_path, "--bootstrap", 19, "--out", out, "--hazard", "--experiments")
     assert result.exit_code == 0, result.output
-    for title in ("conditions", "softness δ/d per g", "at fixed g", "at fixed w/d", "Gompertz fits", "hazard:",
-                  "experimental softness"):
+    for title in (
+        "conditions",
+        "softness δ/d per g",
+        "at fixed g",
+        "at fixed w/d",
+        "Gompertz fits",
+        "hazard:",
+        "experimental softness",
+    ):
         assert title in result.output
     names = {p.name for p in out.iterdir()}
     for table in ("conditions", "sigmoid", "gompertz", "softness", "hazard", "softness_experiments"):
@@ -188,10 +211,16 @@ def stopped_launch(rng, w=1.7, g=3e-3, campaign_seed=7, planned=60, complete=20)
     ks = np.flatnonzero(held)
     n_out = np.where(clogged[ks], 30, N0)
     return {
-        "seed": np.array([trial_seed(campaign_seed, w, g, int(k)) for k in ks]), "w_over_d": np.full(len(ks), w),
-        "g": np.full(len(ks), g), "n_particles": np.full(len(ks), N0),
-        "outcome": np.where(clogged[ks], "clogged", "drained"), "n_remaining": N0 - n_out, "n_out": n_out,
-        "arch_size": np.where(clogged[ks], 3, 0), "k": ks, "clogged_all": clogged,
+        "seed": np.array([trial_seed(campaign_seed, w, g, int(k)) for k in ks]),
+        "w_over_d": np.full(len(ks), w),
+        "g": np.full(len(ks), g),
+        "n_particles": np.full(len(ks), N0),
+        "outcome": np.where(clogged[ks], "clogged", "drained"),
+        "n_remaining": N0 - n_out,
+        "n_out": n_out,
+        "arch_size": np.where(clogged[ks], 3, 0),
+        "k": ks,
+        "clogged_all": clogged,
     }
 
 
@@ -204,8 +233,12 @@ def test_seed_coverage_finds_the_holes_of_a_stopped_launch(tmp_path):
     path = tmp_path / "stopped.h5"
     append_trials(path, SimConfig(scene=Scene(n_particles=N0)), results_of(table), sweep_provenance())
     # a trial appended by hopper sim (its seed is not in the sweep's sequence)
-    append_trials(path, SimConfig(scene=Scene(n_particles=N0)), results_of({**table, "seed": table["seed"][:1] + 10**9}),
-                  {"command_line": "hopper sim"})
+    append_trials(
+        path,
+        SimConfig(scene=Scene(n_particles=N0)),
+        results_of({**table, "seed": table["seed"][:1] + 10**9}),
+        {"command_line": "hopper sim"},
+    )
     (c,) = open_archive(path).seed_coverage()
     ks = table["k"]
     first_hole = next(j for j in range(len(ks) + 1) if j == len(ks) or ks[j] != j)
@@ -342,9 +375,17 @@ def _axes(fig):
 
 @pytest.mark.parametrize(
     "name,xscale,yscale",
-    [("fig3a", "linear", "linear"), ("fig3b", "log", "linear"), ("fig4a", "log", "linear"),
-     ("fig4b", "log", "linear"), ("fig6a", "linear", "linear"), ("fig6b", "linear", "log"),
-     ("fig7a", "log", "log"), ("fig7b", "log", "log"), ("fig9a", "linear", "linear")],
+    [
+        ("fig3a", "linear", "linear"),
+        ("fig3b", "log", "linear"),
+        ("fig4a", "log", "linear"),
+        ("fig4b", "log", "linear"),
+        ("fig6a", "linear", "linear"),
+        ("fig6b", "linear", "log"),
+        ("fig7a", "log", "log"),
+        ("fig7b", "log", "log"),
+        ("fig9a", "linear", "linear"),
+    ],
 )
 def test_figures_are_readable(analysis, name, xscale, yscale):
     fig = figs.FIGURES[name](analysis, figs._Styles(analysis), True)

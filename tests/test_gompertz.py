@@ -80,8 +80,7 @@ def test_estimates_recover_the_truth_within_their_intervals():
     rng = np.random.default_rng(3)
     limit = _limits(rng, 1500)
     fit = fit_gompertz(*_continuous_draw(rng, limit), N0)
-    for value, (lo, hi), truth in ((fit.b, fit.b_ci, B_TRUE), (fit.h0, fit.h0_ci, H0_TRUE),
-                                   (fit.eta, fit.eta_ci, ETA_TRUE)):
+    for value, (lo, hi), truth in ((fit.b, fit.b_ci, B_TRUE), (fit.h0, fit.h0_ci, H0_TRUE), (fit.eta, fit.eta_ci, ETA_TRUE)):
         assert lo < value < hi
         assert lo < truth < hi
     assert fit.n_clogged + fit.n_censored == 1500 and not fit.b_at_bound

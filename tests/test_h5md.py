@@ -13,8 +13,24 @@ from hopper.archive import open_archive
 from hopper.cli.app import app
 
 SAVE_EVERY = 200
-TINY = ["--particles", "30", "--g", "0.05", "--half-width", "8", "--solver", "lagged", "--workers", "1",
-        "--w-over-d", "3.0", "--trials", "2", "--save-every", str(SAVE_EVERY)]
+TINY = [
+    "--particles",
+    "30",
+    "--g",
+    "0.05",
+    "--half-width",
+    "8",
+    "--solver",
+    "lagged",
+    "--workers",
+    "1",
+    "--w-over-d",
+    "3.0",
+    "--trials",
+    "2",
+    "--save-every",
+    str(SAVE_EVERY),
+]
 
 
 @pytest.fixture(scope="module")

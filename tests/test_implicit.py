@@ -15,8 +15,9 @@ def test_one_implicit_step_matches_the_dense_linear_solve():
     x, r = random_pile(rng, n)
     sim = constructed(cfg, x, r, w_over_d=1.2, g=0.01)
     sim.run(max_steps=1)
-    F, M = ref.implicit_matrix(x, r, 0.01, 1.2, cfg.scene.wall_angle_deg, dt, cfg.scene.half_width, cfg.protocol.floor_y,
-                               outlet=cfg.scene.outlet_walls)
+    F, M = ref.implicit_matrix(
+        x, r, 0.01, 1.2, cfg.scene.wall_angle_deg, dt, cfg.scene.half_width, cfg.protocol.floor_y, outlet=cfg.scene.outlet_walls
+    )
     assert np.allclose(M, M.T) and np.linalg.eigvalsh(M).min() > 0  # SPD: CG applies
     dx_ref = np.linalg.solve(M, dt * F.ravel()).reshape(n, 2)
     np.testing.assert_allclose(sim.state.x.numpy() - x, dx_ref, rtol=0, atol=1e-11 * np.abs(dx_ref).max())

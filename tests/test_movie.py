@@ -17,8 +17,7 @@ from hopper.outcomes import TrialResult
 from hopper.scene import initial_state
 
 runner = CliRunner()
-TINY = ["--particles", "30", "--g", "0.05", "--half-width", "8", "--solver", "lagged", "--workers", "1",
-        "--w-over-d", "3.0"]
+TINY = ["--particles", "30", "--g", "0.05", "--half-width", "8", "--solver", "lagged", "--workers", "1", "--w-over-d", "3.0"]
 
 
 def error_lines(result) -> list[str]:
@@ -202,8 +201,10 @@ def test_show_movie_fps_stride_and_the_arch_from_the_last_exit(clogged_with_fram
     assert len(counts) == 12 and [c > 30 for c in counts] == [False] * 6 + [True] * 6, counts
 
 
-@pytest.mark.parametrize("args, message", [(["--fps", "0"], "--fps must be a positive number"),
-                                           (["--stride", "0"], "--stride must be a positive integer")])
+@pytest.mark.parametrize(
+    "args, message",
+    [(["--fps", "0"], "--fps must be a positive number"), (["--stride", "0"], "--stride must be a positive integer")],
+)
 def test_show_movie_bad_fps_or_stride_is_one_line(clogged_with_frames, tmp_path, args, message):
     r = runner.invoke(app, ["show", str(clogged_with_frames), "-k", "0", "--movie", *args, "--out", str(tmp_path / "m.gif")])
     assert r.exit_code == 2

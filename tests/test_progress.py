@@ -62,8 +62,14 @@ def test_run_campaign_reports_particles_out_while_trials_run(tmp_path, monkeypat
     cfg = build_config("paper", 30, 3.0, 0.05, None, "lagged", None, None, None, None, 8.0)
     specs = [TrialSpec(3.0, 0.05, s) for s in (0, 1)]
     seen: dict = {}
-    summary = run_campaign(cfg, specs, "cpu", workers=workers, provenance_info={"test": 1},
-                           on_progress=lambda key, n, n0, settling: seen.setdefault(key, []).append((n, n0, settling)))
+    summary = run_campaign(
+        cfg,
+        specs,
+        "cpu",
+        workers=workers,
+        provenance_info={"test": 1},
+        on_progress=lambda key, n, n0, settling: seen.setdefault(key, []).append((n, n0, settling)),
+    )
     assert set(seen) <= {(3.0, 0.05, 0), (3.0, 0.05, 1)} and seen
     for key, reports in seen.items():
         outs = [n for n, _, _ in reports]

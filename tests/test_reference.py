@@ -153,7 +153,9 @@ def test_the_driver_matches_hopperbub16_itself():
     data = load(REFERENCE / "trajectory_N30_flowing.npz")
     sc = dict(data["scene"], overflowmax=data["scene"]["g"] * data["scene"]["dt"])
     _, frames = reference.run_from_state(data["position0"], data["radius"], velocities=data["velocity0"], maxframes=200, **sc)
-    traj = reference.run_trajectory(data["position0"], data["radius"], velocities=data["velocity0"], settling=False, nsteps=200, **sc)
+    traj = reference.run_trajectory(
+        data["position0"], data["radius"], velocities=data["velocity0"], settling=False, nsteps=200, **sc
+    )
     for k in (1, 50, 200):
         f = frames[frames[:, 6] == k]
         np.testing.assert_array_equal(f[:, 0:2], traj.position[k][f[:, 7].astype(int)])

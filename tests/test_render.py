@@ -247,8 +247,9 @@ def arch_pixels(rgb: np.ndarray) -> int:
 def test_movie_highlights_the_arch_from_arch_from_on(tmp_path):
     frames, r, arch = arch_frames()
     done = []
-    path = render_movie(frames, r, GEOMETRY, tmp_path / "clog.gif", fps=10, arch_idx=arch, arch_from=5,
-                        progress=lambda k, n: done.append((k, n)))
+    path = render_movie(
+        frames, r, GEOMETRY, tmp_path / "clog.gif", fps=10, arch_idx=arch, arch_from=5, progress=lambda k, n: done.append((k, n))
+    )
     assert done == [(k, len(frames)) for k in range(1, len(frames) + 1)]
     shown = gif_frames(path)
     assert len(shown) == len(frames)

@@ -132,8 +132,10 @@ def write(path: Path, text: str) -> Path:
 
 @pytest.mark.slow
 def test_toml_with_archive_axes_makes_one_archive_per_value(tmp_path):
-    toml = write(tmp_path / "grid.toml", f"""
-out = "{tmp_path / 'grid.h5'}"
+    toml = write(
+        tmp_path / "grid.toml",
+        f"""
+out = "{tmp_path / "grid.h5"}"
 seed = 7
 trials = 1
 w_over_d = [0.6, 2.0]
@@ -145,7 +147,8 @@ half_width = 8
 
 [numerics]
 solver = "lagged"
-""")
+""",
+    )
     r = runner.invoke(app, ["sweep", "--config", str(toml), "--dry-run"], env={"COLUMNS": "200"})
     assert r.exit_code == 0, r.output
     assert "grid_N20.h5" in r.output and "grid_N24.h5" in r.output
@@ -156,7 +159,12 @@ solver = "lagged"
         c = open_archive(tmp_path / f"grid_N{n}.h5")
         assert c.config.scene.n_particles == n and c.config.numerics.solver == "lagged"
         assert c.n_trials == 4
-        assert sorted(set(zip(c.trials["w_over_d"].tolist(), c.trials["g"].tolist()))) == [(0.6, 0.1), (0.6, 0.2), (2.0, 0.1), (2.0, 0.2)]
+        assert sorted(set(zip(c.trials["w_over_d"].tolist(), c.trials["g"].tolist()))) == [
+            (0.6, 0.1),
+            (0.6, 0.2),
+            (2.0, 0.1),
+            (2.0, 0.2),
+        ]
         assert json.loads(c.appends[-1]["sweep_axes"]) == {"scene.n_particles": n}
         assert c.provenance["seed_derivation"] == SEED_DERIVATION and c.provenance["sweep_campaign_seed"] == 7
         expected = {trial_seed(7, w, g, 0) for w in (0.6, 2.0) for g in (0.1, 0.2)}
@@ -166,11 +174,16 @@ solver = "lagged"
 
 
 def test_cli_options_override_the_toml_file(tmp_path):
-    toml = write(tmp_path / "s.toml", 'trials = 5\nw_over_d = "0.6:1.0:3"\ng = [0.1]\n[scene]\nn_particles = 20\nhalf_width = 8\n')
+    toml = write(
+        tmp_path / "s.toml", 'trials = 5\nw_over_d = "0.6:1.0:3"\ng = [0.1]\n[scene]\nn_particles = 20\nhalf_width = 8\n'
+    )
     spec = spec_from_toml(toml)
     assert spec["trials"] == 5 and spec["w_over_d"] == (0.6, 0.8, 1.0)
-    r = runner.invoke(app, ["sweep", "-c", str(toml), "--trials", "2", "-n", "30", "-o", str(tmp_path / "x.h5"), "--dry-run"],
-                      env={"COLUMNS": "200"})
+    r = runner.invoke(
+        app,
+        ["sweep", "-c", str(toml), "--trials", "2", "-n", "30", "-o", str(tmp_path / "x.h5"), "--dry-run"],
+        env={"COLUMNS": "200"},
+    )
     assert r.exit_code == 0, r.output
     row = next(line for line in r.output.splitlines() if "x.h5" in line)
     cells = [c.strip() for c in row.split("│") if c.strip()]
@@ -494,7 +507,9 @@ def test_cuda_tasks_group_trials_by_g_largest_first(tmp_path, monkeypatch):
     from hopper.sweep import TaskReport
 
     seen = []
-    monkeypatch.setattr(executors, "execute", lambda tasks, *a, **k: (seen.append(t.trials) or TaskReport(t.campaign, None) for t in tasks))
+    monkeypatch.setattr(
+        executors, "execute", lambda tasks, *a, **k: (seen.append(t.trials) or TaskReport(t.campaign, None) for t in tasks)
+    )
     spec = tiny_spec(tmp_path / "g.h5", trials=2, w=(0.6, 2.0), g=(0.02, 0.1))
     run_sweep(spec, batch=4)
     assert [[(w, g) for w, g, _ in t] for t in seen] == [

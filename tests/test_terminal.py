@@ -95,8 +95,9 @@ def test_h_is_help_and_version_prints_the_version():
     assert r.exit_code == 0 and r.output.strip() == f"hopper {__version__}"
 
 
-@pytest.mark.parametrize("args", [["--help"], ["sim", "--help"], ["fit", "--help"], ["show", "--help"],
-                                  ["bench", "movie", "--help"]])
+@pytest.mark.parametrize(
+    "args", [["--help"], ["sim", "--help"], ["fit", "--help"], ["show", "--help"], ["bench", "movie", "--help"]]
+)
 def test_help_imports_no_heavy_module(args):
     """What makes `hopper --help` slow is importing Warp, SciPy, matplotlib,
     h5py and NumPy; help needs none of them."""

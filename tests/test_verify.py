@@ -25,8 +25,14 @@ WIDE = {"COLUMNS": "400"}
 def fresh(tmp_path_factory):
     """A small campaign of clogged and drained trials (a sweep, on the CPU)."""
     path = tmp_path_factory.mktemp("verify") / "fresh.h5"
-    spec = build_spec(out=str(path), trials=2, w_over_d=(0.6, 2.0), g=(0.1,), seed=3,
-                      settings={"scene.n_particles": (20,), "scene.half_width": (8.0,), "numerics.solver": ("lagged",)})
+    spec = build_spec(
+        out=str(path),
+        trials=2,
+        w_over_d=(0.6, 2.0),
+        g=(0.1,),
+        seed=3,
+        settings={"scene.n_particles": (20,), "scene.half_width": (8.0,), "numerics.solver": ("lagged",)},
+    )
     assert run_sweep(spec).complete
     c = open_archive(path)
     assert set(c.trials["outcome"]) == {"clogged", "drained"}

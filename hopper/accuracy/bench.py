@@ -25,6 +25,7 @@ from hopper.accuracy.studies import (
     scene_config,
 )
 
+
 @dataclass(frozen=True)
 class BenchSetting:
     """The scene and sizes of `hopper bench accuracy` (defaults: minutes on 2 CPU cores)."""
@@ -183,7 +184,11 @@ def compare_statistics(stats: dict, ref: dict, trials: list[dict], ref_trials: l
     by_seed = {t["seed"]: t for t in ref_trials}
     same = [t["outcome"] == by_seed[t["seed"]]["outcome"] for t in trials if t["seed"] in by_seed]
     dn_paired = [abs(t["n_out"] - by_seed[t["seed"]]["n_out"]) for t in trials if t["seed"] in by_seed]
-    both = [(t, by_seed[t["seed"]]) for t in trials if t["outcome"] == "clogged" and by_seed.get(t["seed"], {}).get("outcome") == "clogged"]
+    both = [
+        (t, by_seed[t["seed"]])
+        for t in trials
+        if t["outcome"] == "clogged" and by_seed.get(t["seed"], {}).get("outcome") == "clogged"
+    ]
 
     pdn, pdn_se = mean_and_se([a["n_out"] - b["n_out"] for a, b in both])
     pda, pda_se = mean_and_se([a["arch_size"] - b["arch_size"] for a, b in both if a["arch_size"] and b["arch_size"]])

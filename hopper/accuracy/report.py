@@ -67,7 +67,9 @@ def mark_pareto(report: dict) -> None:
     campaign row: on the front of lowest error for a given cost."""
     rows = report["rows"]
     for key, cost in (("pareto_wall", "wall_s"), ("pareto_evals", "force_evals")):
-        idx = pareto_front([_finite(r["trajectory"][cost]) for r in rows], [_finite(r["trajectory"].get("max_error")) for r in rows])
+        idx = pareto_front(
+            [_finite(r["trajectory"][cost]) for r in rows], [_finite(r["trajectory"].get("max_error")) for r in rows]
+        )
         for k, r in enumerate(rows):
             r["trajectory"][key] = k in idx
     camp_rows = [r for r in rows if "comparison" in r.get("campaign", {})]

@@ -96,7 +96,12 @@ def default_methods() -> list[Method]:
     ms += [Method("rk4", 0.1, tol=tol) for tol in (1e-4, 1e-6, 1e-10)]
     ms += [Method("heun", dt) for dt in (0.05, 0.1, 0.2)]
     ms += [Method("euler", dt) for dt in (0.025, 0.05, 0.1)]
-    ms += [Method("rk4", 0.1, "lagged"), Method("rk4", 0.2, "lagged"), Method("heun", 0.1, "lagged"), Method("euler", 0.1, "lagged")]
+    ms += [
+        Method("rk4", 0.1, "lagged"),
+        Method("rk4", 0.2, "lagged"),
+        Method("heun", 0.1, "lagged"),
+        Method("euler", 0.1, "lagged"),
+    ]
     ms += [Method("rk4", 0.1, tol=1e-6, precision="float32")]
     if "implicit" in INTEGRATORS:
         ms += [Method("implicit", dt) for dt in (0.1, 0.5, 1.0, 2.0, 5.0)]
@@ -129,7 +134,9 @@ def scene_config(n: int, half_width: float | None, **protocol) -> SimConfig:
     return replace(cfg, scene=scene, protocol=replace(cfg.protocol, **protocol))
 
 
-def _simulation(cfg: SimConfig, positions: np.ndarray, radii: np.ndarray, w_over_d: float, g: float, device: str = "cpu", seeds=None):
+def _simulation(
+    cfg: SimConfig, positions: np.ndarray, radii: np.ndarray, w_over_d: float, g: float, device: str = "cpu", seeds=None
+):
     positions = np.asarray(positions, float)
     radii = np.asarray(radii, float)
     if positions.ndim == 2:
@@ -213,7 +220,11 @@ def convergence(
     what a method converges to, and how fast).
     """
     dts = [float(d) for d in dts]
-    ref_method = Method(integrator, min(dts) / ref_factor, solver, tol) if against == "self" else Method("rk4", min(dts) / ref_factor, "exact", tol)
+    ref_method = (
+        Method(integrator, min(dts) / ref_factor, solver, tol)
+        if against == "self"
+        else Method("rk4", min(dts) / ref_factor, "exact", tol)
+    )
     ref = smooth_run(ref_method, T)
     errors = [float(np.abs(smooth_run(Method(integrator, dt, solver, tol), T) - ref).max()) for dt in dts]
     slope = float(np.polyfit(np.log(dts), np.log(errors), 1)[0])
@@ -257,7 +268,9 @@ def pile_config(method: Method, n: int, half_width: float) -> SimConfig:
     return _loose_clog(method.configure(scene_config(n, half_width, settle_speed=1e-300)))
 
 
-def relaxation_rate(positions: np.ndarray, radii: np.ndarray, g: float, half_width: float, w_over_d: float = PILE_W, eps: float = 1e-6) -> float:
+def relaxation_rate(
+    positions: np.ndarray, radii: np.ndarray, g: float, half_width: float, w_over_d: float = PILE_W, eps: float = 1e-6
+) -> float:
     """The fastest decay rate lambda of the linearised dynamics at a floor-supported
     state: the most negative eigenvalue of J = d v / d x (central differences of
     the engine's exact velocity solve, tol 1e-13).  J = -A^{-1} H (A = C + bL SPD,
@@ -396,7 +409,8 @@ def stability_table(
                     "message_at_flag": result(flag_at)["message"] if flag_at else "",
                     "above_stable": (
                         {k: result(unstable)[k] for k in ("flagged", "max_speed_over_g", "step_speed_over_g", "spurious_rest")}
-                        if unstable else None
+                        if unstable
+                        else None
                     ),
                 }
             rows.append(row)
@@ -407,7 +421,9 @@ def stability_table(
 
 
 # -- float32 ------------------------------------------------------------------------------
-def float32_floor(n: int = 40, g: float = 0.05, half_width: float = 8.0, seed: int = 11, dt: float = 0.1, time_units: float = 6000.0) -> dict:
+def float32_floor(
+    n: int = 40, g: float = 0.05, half_width: float = 8.0, seed: int = 11, dt: float = 0.1, time_units: float = 6000.0
+) -> dict:
     """The smallest max |v| / g that float32 reaches in a pile at rest on the floor
     (forces balanced by walls, as in a clog), against float64.
 

@@ -161,14 +161,27 @@ def load_spec(path: str | os.PathLike) -> Spec:
         params, paper = c.get("params", {}), c.get("paper", {})
         if not isinstance(params, dict) or not isinstance(paper, dict):
             raise ClaimsError(f"{where}: 'params' and 'paper' must be tables")
-        claim = ClaimSpec(id=cid, claim=_text(c, "claim", where), statistic=stat, campaign=c["campaign"],
-                          params=params, paper=paper, compare=compare, note=_text(c, "note", where, ""))
+        claim = ClaimSpec(
+            id=cid,
+            claim=_text(c, "claim", where),
+            statistic=stat,
+            campaign=c["campaign"],
+            params=params,
+            paper=paper,
+            compare=compare,
+            note=_text(c, "note", where, ""),
+        )
         STATISTICS[stat].check(claim, campaigns, where)
         claims.append(claim)
     if not claims:
         raise ClaimsError(f"{path} names no claims ([[claims]] tables)")
-    return Spec(path=path, title=_text(doc, "title", f"{path}: [document]", "Reproducing the paper's simulation results"),
-                intro=_text(doc, "intro", f"{path}: [document]", ""), campaigns=campaigns, claims=claims)
+    return Spec(
+        path=path,
+        title=_text(doc, "title", f"{path}: [document]", "Reproducing the paper's simulation results"),
+        intro=_text(doc, "intro", f"{path}: [document]", ""),
+        campaigns=campaigns,
+        claims=claims,
+    )
 
 
 # -- campaigns, loaded once per run ---------------------------------------------------
@@ -340,18 +353,24 @@ def paper_centre_in_w(g: float, method: str) -> dict[str, Any]:
         value = a["w_over_d"] + t * (b["w_over_d"] - a["w_over_d"])
         how = "interpolated" if inside else "extrapolated"
         first, second = sorted((a, b), key=lambda r: -r["g_centre"])
-        return {"value": value, "kind": how,
-                "text": f"≈ {fixed(value)} (Fig. 3b: g_c = {sci(first['g_centre'])} at w/d = {wd(first['w_over_d'])} "
-                        f"and {sci(second['g_centre'])} at {wd(second['w_over_d'])}, {how} in ln g)"}
+        return {
+            "value": value,
+            "kind": how,
+            "text": f"≈ {fixed(value)} (Fig. 3b: g_c = {sci(first['g_centre'])} at w/d = {wd(first['w_over_d'])} "
+            f"and {sci(second['g_centre'])} at {wd(second['w_over_d'])}, {how} in ln g)",
+        }
     if method == "bound":
         above = [(r, float(sigmoid(math.log(g), math.log(r["g_centre"]), r["s"]))) for r in rows]
         above = [(r, p) for r, p in above if p > 0.5]
         if not above:
             raise ClaimsError(f"Fig. 3b puts no lower bound on the centre at g = {g:g}")
         r, p = max(above, key=lambda rp: rp[0]["w_over_d"])
-        return {"value": r["w_over_d"], "kind": "lower bound",
-                "text": f"> {wd(r['w_over_d'])} (Fig. 3b's fit at w/d = {wd(r['w_over_d'])} gives "
-                        f"P_clog = {p:.2f} at g = {g_text(g)}; no centre quoted)"}
+        return {
+            "value": r["w_over_d"],
+            "kind": "lower bound",
+            "text": f"> {wd(r['w_over_d'])} (Fig. 3b's fit at w/d = {wd(r['w_over_d'])} gives "
+            f"P_clog = {p:.2f} at g = {g_text(g)}; no centre quoted)",
+        }
     raise ClaimsError(f"unknown Fig. 3b method {method!r} (interpolate or bound)")
 
 
@@ -394,8 +413,10 @@ class Statistic:
         missing = [p for p in self.params if p not in claim.params]
         unknown = [p for p in claim.params if p not in self.params + self.optional]
         if missing or unknown:
-            raise ClaimsError(f"{where}: statistic {claim.statistic} takes params {', '.join(self.params + self.optional)}"
-                              f" ({'missing ' + ', '.join(missing) if missing else 'unknown ' + ', '.join(unknown)})")
+            raise ClaimsError(
+                f"{where}: statistic {claim.statistic} takes params {', '.join(self.params + self.optional)}"
+                f" ({'missing ' + ', '.join(missing) if missing else 'unknown ' + ', '.join(unknown)})"
+            )
 
     def compute(self, data: CampaignData, claim: ClaimSpec, campaigns: Campaigns) -> dict[str, Any]:
         """The measurement (JSON-able); 'conditions' lists the (w/d, g) it used, 'archives' its files."""
@@ -421,8 +442,18 @@ def _centre_record(row: SigmoidRow) -> dict[str, Any]:
         return {"reason": row.reason}
     z = _z_sig()
     f = row.fit
-    return {"centre": f.a, "se": f.a_se, "low": f.a - z * f.a_se, "high": f.a + z * f.a_se, "s": f.s, "s_se": f.s_se,
-            "deviance": f.deviance, "dof": f.n_points - 2, "n_points": f.n_points, "trials": f.n_trials}
+    return {
+        "centre": f.a,
+        "se": f.a_se,
+        "low": f.a - z * f.a_se,
+        "high": f.a + z * f.a_se,
+        "s": f.s,
+        "s_se": f.s_se,
+        "deviance": f.deviance,
+        "dof": f.n_points - 2,
+        "n_points": f.n_points,
+        "trials": f.n_trials,
+    }
 
 
 class SigmoidCentreW(Statistic):
@@ -457,22 +488,30 @@ class SigmoidCentreW(Statistic):
         z = diff / h["se"]
         if p["kind"] == "lower bound":
             where = "above" if diff > 0 else "below"
-            return {"difference": diff, "z": z,
-                    "text": f"Hopper's centre lies {fixed(abs(diff))} ({abs(z):.1f} standard errors) {where} the paper's bound."}
-        return {"difference": diff, "z": z,
-                "text": f"Hopper − paper = {signed(diff)}, {abs(z):.1f} standard errors of hopper's centre "
-                        "(the paper states no uncertainty for a value read off its fits)."}
+            return {
+                "difference": diff,
+                "z": z,
+                "text": f"Hopper's centre lies {fixed(abs(diff))} ({abs(z):.1f} standard errors) {where} the paper's bound.",
+            }
+        return {
+            "difference": diff,
+            "z": z,
+            "text": f"Hopper − paper = {signed(diff)}, {abs(z):.1f} standard errors of hopper's centre "
+            "(the paper states no uncertainty for a value read off its fits).",
+        }
 
     def method(self, h, claim):
         g = g_text(h["g"])
         if "centre" not in h:
             return f"At g = {g} the sigmoid cannot be fitted: {h['reason']}."
-        return (f"P_clog = clogged / (clogged + drained) at each of {h['n_points']} exit widths at g = {g} "
-                f"({h['trials']} decided trials), fitted by the sigmoid P = 1/(1 + exp((w/d − a)/s)) "
-                f"(binomial maximum likelihood); the centre a is where P_clog = 1/2, its interval "
-                f"a ± {_z_sig():.2f} standard errors ({pct(SIGMOID_LEVEL)}). Hopper: a = {fixed(h['centre'], 3)} ± "
-                f"{num(h['se'])}, width s = {fixed(h['s'], 3)} ± {num(h['s_se'])}, deviance {h['deviance']:.1f} "
-                f"on {h['dof']} degrees of freedom.")
+        return (
+            f"P_clog = clogged / (clogged + drained) at each of {h['n_points']} exit widths at g = {g} "
+            f"({h['trials']} decided trials), fitted by the sigmoid P = 1/(1 + exp((w/d − a)/s)) "
+            f"(binomial maximum likelihood); the centre a is where P_clog = 1/2, its interval "
+            f"a ± {_z_sig():.2f} standard errors ({pct(SIGMOID_LEVEL)}). Hopper: a = {fixed(h['centre'], 3)} ± "
+            f"{num(h['se'])}, width s = {fixed(h['s'], 3)} ± {num(h['s_se'])}, deviance {h['deviance']:.1f} "
+            f"on {h['dof']} degrees of freedom."
+        )
 
 
 class SigmoidCentreG(Statistic):
@@ -491,9 +530,19 @@ class SigmoidCentreG(Statistic):
             out["reason"] = row.reason
         else:
             f, z = row.fit, _z_sig()
-            out.update(g_c=math.exp(f.a), ln_g_c=f.a, ln_g_c_se=f.a_se, low=math.exp(f.a - z * f.a_se),
-                       high=math.exp(f.a + z * f.a_se), s=f.s, s_se=f.s_se, deviance=f.deviance, dof=f.n_points - 2,
-                       n_points=f.n_points, trials=f.n_trials)
+            out.update(
+                g_c=math.exp(f.a),
+                ln_g_c=f.a,
+                ln_g_c_se=f.a_se,
+                low=math.exp(f.a - z * f.a_se),
+                high=math.exp(f.a + z * f.a_se),
+                s=f.s,
+                s_se=f.s_se,
+                deviance=f.deviance,
+                dof=f.n_points - 2,
+                n_points=f.n_points,
+                trials=f.n_trials,
+            )
         out["conditions"] = [[c.w_over_d, c.g] for c in data.analysis.conditions if math.isclose(c.w_over_d, w, rel_tol=1e-9)]
         return out
 
@@ -502,8 +551,12 @@ class SigmoidCentreG(Statistic):
             w = float(claim.params["w_over_d"])
             for r in reference.load()["fig3b_sigmoid_in_ln_g"]["rows"]:
                 if math.isclose(r["w_over_d"], w, rel_tol=1e-9):
-                    return {"value": r["g_centre"], "s": r["s"], "kind": "value",
-                            "text": f"{sci(r['g_centre'])} (Fig. 3b; width s = {r['s']:g} in ln g)"}
+                    return {
+                        "value": r["g_centre"],
+                        "s": r["s"],
+                        "kind": "value",
+                        "text": f"{sci(r['g_centre'])} (Fig. 3b; width s = {r['s']:g} in ln g)",
+                    }
             raise ClaimsError(f"the paper's Fig. 3b has no fit at w/d = {w:g}")
         return _literal_paper(claim.paper)
 
@@ -529,10 +582,12 @@ class SigmoidCentreG(Statistic):
         w = wd(h["w_over_d"])
         if "g_c" not in h:
             return f"At w/d = {w} the sigmoid in ln g cannot be fitted: {h['reason']}."
-        return (f"P_clog at w/d = {w} at each of {h['n_points']} values of g ({h['trials']} decided trials, "
-                f"RK4 and implicit archives joined), fitted by P = 1/(1 + exp((ln g − ln g_c)/s)) as the paper's "
-                f"Fig. 3b; interval exp(ln g_c ± {_z_sig():.2f} standard errors). Hopper: g_c = {sci(h['g_c'], 3)}, "
-                f"s = {h['s']:.2f} ± {num(h['s_se'])}, deviance {h['deviance']:.1f} on {h['dof']} degrees of freedom.")
+        return (
+            f"P_clog at w/d = {w} at each of {h['n_points']} values of g ({h['trials']} decided trials, "
+            f"RK4 and implicit archives joined), fitted by P = 1/(1 + exp((ln g − ln g_c)/s)) as the paper's "
+            f"Fig. 3b; interval exp(ln g_c ± {_z_sig():.2f} standard errors). Hopper: g_c = {sci(h['g_c'], 3)}, "
+            f"s = {h['s']:.2f} ± {num(h['s_se'])}, deviance {h['deviance']:.1f} on {h['dof']} degrees of freedom."
+        )
 
 
 class PClog(Statistic):
@@ -545,8 +600,16 @@ class PClog(Statistic):
 
     def compute(self, data, claim, campaigns):
         c = data.condition(float(claim.params["w_over_d"]), float(claim.params["g"]))
-        return {"w_over_d": c.w_over_d, "g": c.g, "clogged": c.clogged, "decided": c.clogged + c.drained,
-                "p_clog": c.p_clog, "low": c.p_low, "high": c.p_high, "conditions": [[c.w_over_d, c.g]]}
+        return {
+            "w_over_d": c.w_over_d,
+            "g": c.g,
+            "clogged": c.clogged,
+            "decided": c.clogged + c.drained,
+            "p_clog": c.p_clog,
+            "low": c.p_low,
+            "high": c.p_high,
+            "conditions": [[c.w_over_d, c.g]],
+        }
 
     def cell(self, h):
         return f"{num(h['p_clog'], 3)} ({h['clogged']} of {h['decided']}) {interval(h['low'], h['high'], lambda v: num(v, 3))}"
@@ -555,12 +618,16 @@ class PClog(Statistic):
         if "value" not in p:
             return {"text": ""}
         inside = h["low"] <= p["value"] <= h["high"]
-        return {"inside": inside, "text": f"The paper's {num(p['value'], 3)} lies {'inside' if inside else 'outside'} "
-                                          "hopper's 95 % Wilson interval."}
+        return {
+            "inside": inside,
+            "text": f"The paper's {num(p['value'], 3)} lies {'inside' if inside else 'outside'} hopper's 95 % Wilson interval.",
+        }
 
     def method(self, h, claim):
-        return (f"P_clog = clogged / (clogged + drained) at w/d = {wd(h['w_over_d'])}, g = {g_text(h['g'])}, with the "
-                f"Wilson score interval at 95 %: {h['clogged']} of {h['decided']} decided trials clog.")
+        return (
+            f"P_clog = clogged / (clogged + drained) at w/d = {wd(h['w_over_d'])}, g = {g_text(h['g'])}, with the "
+            f"Wilson score interval at 95 %: {h['clogged']} of {h['decided']} decided trials clog."
+        )
 
 
 class Gompertz(Statistic):
@@ -576,13 +643,20 @@ class Gompertz(Statistic):
         w, g = float(claim.params["w_over_d"]), float(claim.params["g"])
         c = data.condition(w, g)
         fit = data.gompertz(w, g)
-        out: dict[str, Any] = {"w_over_d": c.w_over_d, "g": c.g, "n0": data.n0, "trials": c.trials,
-                               "clogged": c.clogged, "conditions": [[c.w_over_d, c.g]]}
+        out: dict[str, Any] = {
+            "w_over_d": c.w_over_d,
+            "g": c.g,
+            "n0": data.n0,
+            "trials": c.trials,
+            "clogged": c.clogged,
+            "conditions": [[c.w_over_d, c.g]],
+        }
         if fit is None:
             out["reason"] = next(r.reason for r in data.analysis.gompertz if (r.w_over_d, r.g) == (c.w_over_d, c.g))
             return out
-        out.update(h0=fit.h0, h0_low=fit.h0_ci[0], h0_high=fit.h0_ci[1], b=fit.b, b_low=fit.b_ci[0],
-                   b_high=fit.b_ci[1], level=fit.level)
+        out.update(
+            h0=fit.h0, h0_low=fit.h0_ci[0], h0_high=fit.h0_ci[1], b=fit.b, b_low=fit.b_ci[0], b_high=fit.b_ci[1], level=fit.level
+        )
         if claim.paper.get("fig5"):
             r = _fig5_row(w)
             n, clogged, _ = data.sample(w, g)
@@ -592,16 +666,21 @@ class Gompertz(Statistic):
     def paper(self, claim):
         if claim.paper.get("fig5"):
             r = _fig5_row(float(claim.params["w_over_d"]))
-            return {"h0": r["h0"], "h0_err": r["h0_err"], "b": r["b"], "b_err": r["b_err"], "trials": r["trials"],
-                    "text": f"h0 = {num(r['h0'])} ± {num(r['h0_err'], 1)}, b = {num(r['b'])} ± {num(r['b_err'], 1)} "
-                            f"({r['trials']} trials)"}
+            return {
+                "h0": r["h0"],
+                "h0_err": r["h0_err"],
+                "b": r["b"],
+                "b_err": r["b_err"],
+                "trials": r["trials"],
+                "text": f"h0 = {num(r['h0'])} ± {num(r['h0_err'], 1)}, b = {num(r['b'])} ± {num(r['b_err'], 1)} "
+                f"({r['trials']} trials)",
+            }
         return _literal_paper(claim.paper)
 
     def cell(self, h):
         if "h0" not in h:
             return f"no fit: {h['reason']}"
-        text = (f"h0 = {num(h['h0'])} {interval(h['h0_low'], h['h0_high'])}, "
-                f"b = {num(h['b'])} {interval(h['b_low'], h['b_high'])}")
+        text = f"h0 = {num(h['h0'])} {interval(h['h0_low'], h['h0_high'])}, b = {num(h['b'])} {interval(h['b_low'], h['b_high'])}"
         if "lr_p" in h:
             text += f"; the paper's (h0, b): p = {num(h['lr_p'])}"
         return text
@@ -612,20 +691,31 @@ class Gompertz(Statistic):
         h0_in = h["h0_low"] <= p["h0"] <= h["h0_high"]
         b_in = h["b_low"] <= p["b"] <= h["b_high"]
         verdict = "consistent with" if h["lr_p"] >= 0.05 else "rejected by"
-        return {"h0_inside": h0_in, "b_inside": b_in,
-                "text": f"The paper's h0 lies {'inside' if h0_in else 'outside'} hopper's interval and its b "
-                        f"{'inside' if b_in else 'outside'}; the pair is {verdict} hopper's trials "
-                        f"(deviance {h['lr_deviance']:.1f}, p = {num(h['lr_p'])})."}
+        return {
+            "h0_inside": h0_in,
+            "b_inside": b_in,
+            "text": f"The paper's h0 lies {'inside' if h0_in else 'outside'} hopper's interval and its b "
+            f"{'inside' if b_in else 'outside'}; the pair is {verdict} hopper's trials "
+            f"(deviance {h['lr_deviance']:.1f}, p = {num(h['lr_p'])}).",
+        }
 
     def method(self, h, claim):
         if "h0" not in h:
             return f"No Gompertz fit at w/d = {wd(h['w_over_d'])}: {h['reason']}."
-        lr = (" The paper's pair is tested against hopper's trials by the likelihood ratio: deviance "
-              "D = 2 [l(fit) − l(paper's h0, b)], p = P(χ²₂ ≥ D) (Wilks).") if "lr_p" in h else ""
-        return (f"The number of particles out at the clog, n = N0 − N, of the {h['trials']} trials at "
-                f"w/d = {wd(h['w_over_d'])}, g = {g_text(h['g'])} ({h['clogged']} clogs; drained trials censored "
-                f"at N0 = {h['n0']}) fitted by the Gompertz distribution, hazard h(N) = h0 e^(−b N) (paper Eqs. 4–7), "
-                f"by censored maximum likelihood, with {pct(h['level'])} profile-likelihood intervals." + lr)
+        lr = (
+            (
+                " The paper's pair is tested against hopper's trials by the likelihood ratio: deviance "
+                "D = 2 [l(fit) − l(paper's h0, b)], p = P(χ²₂ ≥ D) (Wilks)."
+            )
+            if "lr_p" in h
+            else ""
+        )
+        return (
+            f"The number of particles out at the clog, n = N0 − N, of the {h['trials']} trials at "
+            f"w/d = {wd(h['w_over_d'])}, g = {g_text(h['g'])} ({h['clogged']} clogs; drained trials censored "
+            f"at N0 = {h['n0']}) fitted by the Gompertz distribution, hazard h(N) = h0 e^(−b N) (paper Eqs. 4–7), "
+            f"by censored maximum likelihood, with {pct(h['level'])} profile-likelihood intervals." + lr
+        )
 
 
 class GompertzKS(Statistic):
@@ -654,8 +744,11 @@ class GompertzKS(Statistic):
     def paper(self, claim):
         if claim.paper.get("ks_quoted"):
             q = reference.load()["ks_quoted"]["simulation_over_1000_trials"]
-            return {"p_range": q["P_range"], "d_max": q["D_max"],
-                    "text": f"P = {q['P_range'][0]:g}–{q['P_range'][1]:g}, D < {q['D_max']:g} (fits of > 1000 trials)"}
+            return {
+                "p_range": q["P_range"],
+                "d_max": q["D_max"],
+                "text": f"P = {q['P_range'][0]:g}–{q['P_range'][1]:g}, D < {q['D_max']:g} (fits of > 1000 trials)",
+            }
         return _literal_paper(claim.paper)
 
     def cell(self, h):
@@ -664,16 +757,23 @@ class GompertzKS(Statistic):
     def compare(self, h, p):
         low = [r for r in h["rows"] if r["ks_p"] < 0.05]
         if not low:
-            return {"rejected": [], "text": "No p is below 0.05: the Gompertz form is rejected at none of the w/d, as in the paper."}
-        return {"rejected": [r["w_over_d"] for r in low],
-                "text": f"p < 0.05 at w/d = {', '.join(_w(r) for r in low)}: the Gompertz form is rejected there."}
+            return {
+                "rejected": [],
+                "text": "No p is below 0.05: the Gompertz form is rejected at none of the w/d, as in the paper.",
+            }
+        return {
+            "rejected": [r["w_over_d"] for r in low],
+            "text": f"p < 0.05 at w/d = {', '.join(_w(r) for r in low)}: the Gompertz form is rejected there.",
+        }
 
     def method(self, h, claim):
-        return (f"The Kolmogorov–Smirnov distance D between the Kaplan–Meier estimate of the distribution of n at "
-                f"the clog and the fitted Gompertz distribution, at g = {g_text(h['g'])}; since the parameters were "
-                f"fitted to the same data, p comes from a parametric bootstrap ({h['n_boot']} replicates, each "
-                f"drawn from the fit with the same censoring and refitted). Hopper: D = "
-                f"{_list([num(r['ks_d']) for r in h['rows']])}.")
+        return (
+            f"The Kolmogorov–Smirnov distance D between the Kaplan–Meier estimate of the distribution of n at "
+            f"the clog and the fitted Gompertz distribution, at g = {g_text(h['g'])}; since the parameters were "
+            f"fitted to the same data, p comes from a parametric bootstrap ({h['n_boot']} replicates, each "
+            f"drawn from the fit with the same censoring and refitted). Hopper: D = "
+            f"{_list([num(r['ks_d']) for r in h['rows']])}."
+        )
 
 
 class NLeftAtClog(Statistic):
@@ -691,9 +791,14 @@ class NLeftAtClog(Statistic):
         for w in ws:
             c = data.condition(w, g)
             left = data.analysis.n_left_at_clog[c.key].astype(float)
-            rows.append({"w_over_d": w, "mean": float(left.mean()) if left.size else math.nan,
-                         "se": float(left.std(ddof=1) / math.sqrt(left.size)) if left.size > 1 else math.nan,
-                         "clogs": int(left.size)})
+            rows.append(
+                {
+                    "w_over_d": w,
+                    "mean": float(left.mean()) if left.size else math.nan,
+                    "se": float(left.std(ddof=1) / math.sqrt(left.size)) if left.size > 1 else math.nan,
+                    "clogs": int(left.size),
+                }
+            )
         return {"g": g, "n0": data.n0, "rows": rows, "conditions": [[w, g] for w in ws]}
 
     def paper(self, claim):
@@ -705,20 +810,23 @@ class NLeftAtClog(Statistic):
         return _literal_paper(claim.paper)
 
     def cell(self, h):
-        return _list([f"{r['mean']:.0f} ± {r['se']:.0f}" for r in h["rows"]]) + \
-            " at w/d = " + _list([_w(r) for r in h["rows"]])
+        return _list([f"{r['mean']:.0f} ± {r['se']:.0f}" for r in h["rows"]]) + " at w/d = " + _list([_w(r) for r in h["rows"]])
 
     def compare(self, h, p):
         if "means" not in p:
             return {"text": ""}
         z = [(r["mean"] - m) / r["se"] for r, m in zip(h["rows"], p["means"])]
-        return {"z": z, "text": "Hopper − paper, in standard errors of hopper's mean: "
-                                f"{_list([_minus(f'{v:+.1f}') for v in z])}."}
+        return {
+            "z": z,
+            "text": f"Hopper − paper, in standard errors of hopper's mean: {_list([_minus(f'{v:+.1f}') for v in z])}.",
+        }
 
     def method(self, h, claim):
-        return (f"N = N0 − n at each clog (N0 = {h['n0']}, g = {g_text(h['g'])}): the mean over the clogs, ± its "
-                f"standard error ({_list([str(r['clogs']) for r in h['rows']])} clogs), against the mean the paper's "
-                "Gompertz fits give, E[N | clog] = Σ_N N P(N) / P_clog (the distribution its Fig. 5b draws).")
+        return (
+            f"N = N0 − n at each clog (N0 = {h['n0']}, g = {g_text(h['g'])}): the mean over the clogs, ± its "
+            f"standard error ({_list([str(r['clogs']) for r in h['rows']])} clogs), against the mean the paper's "
+            "Gompertz fits give, E[N | clog] = Σ_N N P(N) / P_clog (the distribution its Fig. 5b draws)."
+        )
 
 
 class GompertzBZero(Statistic):
@@ -738,11 +846,25 @@ class GompertzBZero(Statistic):
             if r.fit.n_clogged < int(claim.params["min_clogs"]):
                 continue
             f = r.fit
-            rows.append({"w_over_d": r.w_over_d, "g": r.g, "b": f.b, "b_low": f.b_ci[0], "b_high": f.b_ci[1],
-                         "clogs": f.n_clogged, "holds_zero": bool(f.b_ci[0] <= 0 <= f.b_ci[1])})
+            rows.append(
+                {
+                    "w_over_d": r.w_over_d,
+                    "g": r.g,
+                    "b": f.b,
+                    "b_low": f.b_ci[0],
+                    "b_high": f.b_ci[1],
+                    "clogs": f.n_clogged,
+                    "holds_zero": bool(f.b_ci[0] <= 0 <= f.b_ci[1]),
+                }
+            )
         rows.sort(key=lambda x: (x["w_over_d"], -x["g"]))
-        return {"g": gs, "min_clogs": int(claim.params["min_clogs"]), "level": GOMPERTZ_LEVEL, "rows": rows,
-                "conditions": [[r["w_over_d"], r["g"]] for r in rows]}
+        return {
+            "g": gs,
+            "min_clogs": int(claim.params["min_clogs"]),
+            "level": GOMPERTZ_LEVEL,
+            "rows": rows,
+            "conditions": [[r["w_over_d"], r["g"]] for r in rows],
+        }
 
     def cell(self, h):
         n_zero = sum(r["holds_zero"] for r in h["rows"])
@@ -760,14 +882,22 @@ class GompertzBZero(Statistic):
         out = [r for r in h["rows"] if not r["holds_zero"]]
         if not out:
             return {"text": "b holds 0 everywhere, as the paper says."}
-        return {"text": "Where it does not: " + "; ".join(
-            f"w/d = {wd(r['w_over_d'])}, g = {g_text(r['g'])}: b = {num(r['b'])} {interval(r['b_low'], r['b_high'])} "
-            f"({r['clogs']} clogs)" for r in out) + "."}
+        return {
+            "text": "Where it does not: "
+            + "; ".join(
+                f"w/d = {wd(r['w_over_d'])}, g = {g_text(r['g'])}: b = {num(r['b'])} {interval(r['b_low'], r['b_high'])} "
+                f"({r['clogs']} clogs)"
+                for r in out
+            )
+            + "."
+        }
 
     def method(self, h, claim):
-        return (f"The Gompertz b with its {pct(h['level'])} profile-likelihood interval at every condition at "
-                f"g = {', '.join(g_text(g) for g in h['g'])} with at least {h['min_clogs']} clogs; b > 0 is a hazard "
-                "that grows as the hopper drains, b < 0 one that falls.")
+        return (
+            f"The Gompertz b with its {pct(h['level'])} profile-likelihood interval at every condition at "
+            f"g = {', '.join(g_text(g) for g in h['g'])} with at least {h['min_clogs']} clogs; b > 0 is a hazard "
+            "that grows as the hopper drains, b < 0 one that falls."
+        )
 
 
 class ArchMean(Statistic):
@@ -793,18 +923,34 @@ class ArchMean(Statistic):
         by_g = []
         for g in sorted(set(g_of.tolist()), reverse=True):
             s = sizes[g_of == g]
-            by_g.append({"g": g, "mean": float(s.mean()), "se": float(s.std(ddof=1) / math.sqrt(s.size)) if s.size > 1 else math.nan,
-                         "arches": int(s.size)})
+            by_g.append(
+                {
+                    "g": g,
+                    "mean": float(s.mean()),
+                    "se": float(s.std(ddof=1) / math.sqrt(s.size)) if s.size > 1 else math.nan,
+                    "arches": int(s.size),
+                }
+            )
         conds = sorted({(w, g) for w, g in zip(t["w_over_d"][sel].tolist(), g_of.tolist())})
-        return {"w_min": lo, "w_max": hi, "mean": float(sizes.mean()), "se": float(sizes.std(ddof=1) / math.sqrt(sizes.size)),
-                "arches": int(sizes.size), "by_g": by_g, "conditions": [list(c) for c in conds]}
+        return {
+            "w_min": lo,
+            "w_max": hi,
+            "mean": float(sizes.mean()),
+            "se": float(sizes.std(ddof=1) / math.sqrt(sizes.size)),
+            "arches": int(sizes.size),
+            "by_g": by_g,
+            "conditions": [list(c) for c in conds],
+        }
 
     def paper(self, claim):
         if claim.paper.get("arch_plateau"):
             ref = reference.load()["arch_plateau"]
             lo, hi = ref["w_over_d_range"]
-            return {"value": float(ref["mean_arch_size"]), "kind": "value",
-                    "text": f"{ref['mean_arch_size']} (a plateau for {wd(lo)} ≲ w/d ≲ {wd(hi)}, any g)"}
+            return {
+                "value": float(ref["mean_arch_size"]),
+                "kind": "value",
+                "text": f"{ref['mean_arch_size']} (a plateau for {wd(lo)} ≲ w/d ≲ {wd(hi)}, any g)",
+            }
         return _literal_paper(claim.paper)
 
     def cell(self, h):
@@ -818,8 +964,10 @@ class ArchMean(Statistic):
 
     def method(self, h, claim):
         per_g = "; ".join(f"{r['mean']:.2f} ± {num(r['se'])} at g = {g_text(r['g'])} ({r['arches']})" for r in h["by_g"])
-        return (f"The number of particles in the clogging arch, averaged over every clog with "
-                f"{wd(h['w_min'])} ≤ w/d ≤ {wd(h['w_max'])} (± the standard error of the mean). By g: {per_g}.")
+        return (
+            f"The number of particles in the clogging arch, averaged over every clog with "
+            f"{wd(h['w_min'])} ≤ w/d ≤ {wd(h['w_max'])} (± the standard error of the mean). By g: {per_g}."
+        )
 
 
 class CentreDifference(Statistic):
@@ -843,12 +991,27 @@ class CentreDifference(Statistic):
             a, b = data.sigmoid_w(g).fit, other.sigmoid_w(g).fit
             if a is None or b is None:
                 raise ClaimsError(f"claim {claim.id}: no sigmoid fit at g = {g:g} in {'one' if a or b else 'either'} campaign")
-            rows.append({"g": g, "centre": a.a, "centre_se": a.a_se, "other": b.a, "other_se": b.a_se,
-                         "difference": a.a - b.a, "se": math.hypot(a.a_se, b.a_se)})
+            rows.append(
+                {
+                    "g": g,
+                    "centre": a.a,
+                    "centre_se": a.a_se,
+                    "other": b.a,
+                    "other_se": b.a_se,
+                    "difference": a.a - b.a,
+                    "se": math.hypot(a.a_se, b.a_se),
+                }
+            )
         conds = [[c.w_over_d, c.g] for r in rows for c in data.conditions_at_g(r["g"])]
         other_conds = [[c.w_over_d, c.g] for r in rows for c in other.conditions_at_g(r["g"])]
-        return {"minus": claim.params["minus"], "n0": data.n0, "n0_other": other.n0, "rows": rows, "conditions": conds,
-                "archives_other": other.archives_with([tuple(c) for c in other_conds])}
+        return {
+            "minus": claim.params["minus"],
+            "n0": data.n0,
+            "n0_other": other.n0,
+            "rows": rows,
+            "conditions": conds,
+            "archives_other": other.archives_with([tuple(c) for c in other_conds]),
+        }
 
     def cell(self, h):
         return ", ".join(f"{signed(r['difference'])} ± {num(r['se'])} ({g_text(r['g'])})" for r in h["rows"])
@@ -860,13 +1023,20 @@ class CentreDifference(Statistic):
         above = [(r, v) for r, v in zip(h["rows"], z) if r["difference"] > p["value"]]
         if not above:
             return {"z": z, "text": f"Within the paper's {p['value']:g} at every g."}
-        return {"z": z, "text": f"Above the paper's {p['value']:g} at g = "
-                                + ", ".join(f"{g_text(r['g'])} (by {v:.1f} standard errors)" for r, v in above) + "."}
+        return {
+            "z": z,
+            "text": f"Above the paper's {p['value']:g} at g = "
+            + ", ".join(f"{g_text(r['g'])} (by {v:.1f} standard errors)" for r, v in above)
+            + ".",
+        }
 
     def method(self, h, claim):
-        return (f"The sigmoid centres in w/d at each g of this campaign ({h['n0']} particles) minus those of "
-                f"`{h['minus']}` ({h['n0_other']} particles), errors added in quadrature: "
-                + "; ".join(f"g = {g_text(r['g'])}: {fixed(r['centre'])} − {fixed(r['other'])}" for r in h["rows"]) + ".")
+        return (
+            f"The sigmoid centres in w/d at each g of this campaign ({h['n0']} particles) minus those of "
+            f"`{h['minus']}` ({h['n0_other']} particles), errors added in quadrature: "
+            + "; ".join(f"g = {g_text(r['g'])}: {fixed(r['centre'])} − {fixed(r['other'])}" for r in h["rows"])
+            + "."
+        )
 
 
 class CentreSteps(Statistic):
@@ -886,28 +1056,45 @@ class CentreSteps(Statistic):
         if any(f is None for f in fits):
             raise ClaimsError(f"claim {claim.id}: a g without a sigmoid fit")
         c, se = [f.a for f in fits], [f.a_se for f in fits]
-        steps = [{"from": gs[i], "to": gs[i + 1], "step": c[i + 1] - c[i], "se": math.hypot(se[i], se[i + 1])}
-                 for i in range(len(gs) - 1)]
+        steps = [
+            {"from": gs[i], "to": gs[i + 1], "step": c[i + 1] - c[i], "se": math.hypot(se[i], se[i + 1])}
+            for i in range(len(gs) - 1)
+        ]
         # last step minus the one before: c3 - 2 c2 + c1, the shared centre's error counted twice
         curv = c[-1] - 2 * c[-2] + c[-3]
         curv_se = math.sqrt(se[-1] ** 2 + 4 * se[-2] ** 2 + se[-3] ** 2)
-        return {"g": gs, "centres": c, "centres_se": se, "steps": steps, "last_minus_previous": curv,
-                "last_minus_previous_se": curv_se, "z": curv / curv_se,
-                "conditions": [[x.w_over_d, x.g] for g in gs for x in data.conditions_at_g(g)]}
+        return {
+            "g": gs,
+            "centres": c,
+            "centres_se": se,
+            "steps": steps,
+            "last_minus_previous": curv,
+            "last_minus_previous_se": curv_se,
+            "z": curv / curv_se,
+            "conditions": [[x.w_over_d, x.g] for g in gs for x in data.conditions_at_g(g)],
+        }
 
     def cell(self, h):
-        return ", ".join(signed(s["step"]) for s in h["steps"]) + \
-            f"; last − previous = {signed(h['last_minus_previous'])} ± {num(h['last_minus_previous_se'])}"
+        return (
+            ", ".join(signed(s["step"]) for s in h["steps"])
+            + f"; last − previous = {signed(h['last_minus_previous'])} ± {num(h['last_minus_previous_se'])}"
+        )
 
     def compare(self, h, p):
         z = h["z"]
-        return {"text": f"The last step is {'smaller' if z < 0 else 'larger'} than the one before by {abs(z):.1f} standard errors."}
+        return {
+            "text": f"The last step is {'smaller' if z < 0 else 'larger'} than the one before by {abs(z):.1f} standard errors."
+        }
 
     def method(self, h, claim):
-        return ("The sigmoid centre in w/d at g = " + ", ".join(g_text(g) for g in h["g"]) + " ("
-                + ", ".join(f"{fixed(a)} ± {num(e)}" for a, e in zip(h["centres"], h["centres_se"]))
-                + "), and its steps from one g to the next (errors in quadrature; the difference of the last two "
-                "steps counts the shared centre's error twice).")
+        return (
+            "The sigmoid centre in w/d at g = "
+            + ", ".join(g_text(g) for g in h["g"])
+            + " ("
+            + ", ".join(f"{fixed(a)} ± {num(e)}" for a, e in zip(h["centres"], h["centres_se"]))
+            + "), and its steps from one g to the next (errors in quadrature; the difference of the last two "
+            "steps counts the shared centre's error twice)."
+        )
 
 
 STATISTICS: dict[str, Statistic] = {
@@ -960,8 +1147,17 @@ def compute_claims(spec: Spec) -> tuple[list[ClaimResult], Campaigns]:
         for name in claim.compare:
             h = stat.compute(campaigns[name], claim, campaigns)
             compared.append({"campaign": name, "label": spec.campaigns[name].label, "hopper": h, "cell": stat.cell(h)})
-        results.append(ClaimResult(spec=claim, label=spec.campaigns[claim.campaign].label, archives=archives,
-                                   paper=paper, hopper=hopper, comparison=stat.compare(hopper, paper), compared=compared))
+        results.append(
+            ClaimResult(
+                spec=claim,
+                label=spec.campaigns[claim.campaign].label,
+                archives=archives,
+                paper=paper,
+                hopper=hopper,
+                comparison=stat.compare(hopper, paper),
+                compared=compared,
+            )
+        )
     return results, campaigns
 
 
@@ -991,12 +1187,16 @@ def claim_sections(results: list[ClaimResult], spec: Spec) -> list[tuple[str, st
     """(table row, section) of every claim, in order."""
     out = []
     for i, r in enumerate(results, 1):
-        row = (f"| [{i}. {_cell(r.spec.claim)}](#{r.spec.id}) | {_cell(r.paper['text'])} | "
-               f"{_cell(STATISTICS[r.spec.statistic].cell(r.hopper))} | {_archive_cell(r, spec)} | "
-               f"[{r.spec.id}.png]({r.figure}) |")
-        section = (f'<a id="{r.spec.id}"></a>\n### {i}. {r.spec.claim}\n\n'
-                   f"Campaign: {r.label} (`{r.spec.campaign}`).\n\n{_paragraph(r)}\n\n"
-                   f"![{r.spec.claim}]({r.figure})\n")
+        row = (
+            f"| [{i}. {_cell(r.spec.claim)}](#{r.spec.id}) | {_cell(r.paper['text'])} | "
+            f"{_cell(STATISTICS[r.spec.statistic].cell(r.hopper))} | {_archive_cell(r, spec)} | "
+            f"[{r.spec.id}.png]({r.figure}) |"
+        )
+        section = (
+            f'<a id="{r.spec.id}"></a>\n### {i}. {r.spec.claim}\n\n'
+            f"Campaign: {r.label} (`{r.spec.campaign}`).\n\n{_paragraph(r)}\n\n"
+            f"![{r.spec.claim}]({r.figure})\n"
+        )
         out.append((row, section))
     return out
 
@@ -1014,15 +1214,23 @@ def spec_name(spec: Spec) -> str:
 def render_markdown(results: list[ClaimResult], spec: Spec) -> str:
     """The page: title, intro, the table of claims, the campaigns, one section per claim."""
     sections = claim_sections(results, spec)
-    lines = [f"# {spec.title}", "", f"<!-- Generated by `hopper claims` from {spec_name(spec)}: edit that file "
-             "and rerun the command, not this page. -->", ""]
+    lines = [
+        f"# {spec.title}",
+        "",
+        f"<!-- Generated by `hopper claims` from {spec_name(spec)}: edit that file and rerun the command, not this page. -->",
+        "",
+    ]
     if spec.intro:
         lines += [spec.intro.strip(), ""]
     lines += ["| claim | paper | hopper | archive | figure |", "| --- | --- | --- | --- | --- |"]
     lines += [row for row, _ in sections]
-    lines += ["", f"Intervals: sigmoid centres ± {_z_sig():.2f} standard errors ({pct(SIGMOID_LEVEL)}); "
-              f"Gompertz parameters {pct(GOMPERTZ_LEVEL)} profile likelihood; P_clog Wilson 95 %. "
-              "p for the paper's Gompertz pair: likelihood-ratio test against hopper's trials.", ""]
+    lines += [
+        "",
+        f"Intervals: sigmoid centres ± {_z_sig():.2f} standard errors ({pct(SIGMOID_LEVEL)}); "
+        f"Gompertz parameters {pct(GOMPERTZ_LEVEL)} profile likelihood; P_clog Wilson 95 %. "
+        "p for the paper's Gompertz pair: likelihood-ratio test against hopper's trials.",
+        "",
+    ]
     lines += ['<a id="campaigns"></a>', "## Campaigns", "", "| campaign | what | archives |", "| --- | --- | --- |"]
     for c in spec.campaigns.values():
         lines.append(f"| `{c.name}` | {_cell(c.label)} | {', '.join(f'`{a}`' for a in c.archives)} |")
@@ -1049,10 +1257,22 @@ def to_records(results: list[ClaimResult], spec: Spec) -> dict[str, Any]:
     sections = claim_sections(results, spec)
     claims = []
     for r, (row, section) in zip(results, sections):
-        claims.append({"id": r.spec.id, "claim": r.spec.claim, "statistic": r.spec.statistic, "campaign": r.spec.campaign,
-                       "params": r.spec.params, "archives": r.archives, "paper": r.paper, "hopper": r.hopper,
-                       "comparison": r.comparison, "compared": r.compared, "figure": r.figure,
-                       "digest": digest(row, section)})
+        claims.append(
+            {
+                "id": r.spec.id,
+                "claim": r.spec.claim,
+                "statistic": r.spec.statistic,
+                "campaign": r.spec.campaign,
+                "params": r.spec.params,
+                "archives": r.archives,
+                "paper": r.paper,
+                "hopper": r.hopper,
+                "comparison": r.comparison,
+                "compared": r.compared,
+                "figure": r.figure,
+                "digest": digest(row, section),
+            }
+        )
     return _jsonable({"generated_by": "hopper claims", "spec": spec_name(spec), "claims": claims})
 
 
@@ -1125,8 +1345,10 @@ def check_claims(spec_path: str | os.PathLike, out_dir: str | os.PathLike) -> li
         if have != expected:
             old, new = have.splitlines(), expected.splitlines()
             k = next((i for i, (a, b) in enumerate(zip(old, new)) if a != b), min(len(old), len(new)))
-            problems.append(f"{page_path} line {k + 1} differs from the archives: "
-                            f"has {old[k] if k < len(old) else '(end)'!r}, recomputed {new[k] if k < len(new) else '(end)'!r}")
+            problems.append(
+                f"{page_path} line {k + 1} differs from the archives: "
+                f"has {old[k] if k < len(old) else '(end)'!r}, recomputed {new[k] if k < len(new) else '(end)'!r}"
+            )
     records = to_records(results, spec)
     if not json_path.is_file():
         problems.append(f"{json_path} is missing")
@@ -1148,5 +1370,7 @@ def check_claims(spec_path: str | os.PathLike, out_dir: str | os.PathLike) -> li
         if not path.is_file():
             problems.append(f"{path} is missing")
         elif figure_digest(path) != want:
-            problems.append(f"{path} was drawn from other numbers than the page's (digest {figure_digest(path)!r}, want {want!r})")
+            problems.append(
+                f"{path} was drawn from other numbers than the page's (digest {figure_digest(path)!r}, want {want!r})"
+            )
     return problems

@@ -51,16 +51,26 @@ def _finish(fig, ax, title: str) -> None:
 def _p_clog_points(ax, conds, colour, label, marker="o"):
     x = np.array([c.w_over_d for c in conds])
     p = np.array([c.p_clog for c in conds])
-    ax.errorbar(x, p, yerr=_asymmetric(p, [c.p_low for c in conds], [c.p_high for c in conds]), ls="none", capsize=2,
-                ms=5, marker=marker, color=colour, label=label)
+    ax.errorbar(
+        x,
+        p,
+        yerr=_asymmetric(p, [c.p_low for c in conds], [c.p_high for c in conds]),
+        ls="none",
+        capsize=2,
+        ms=5,
+        marker=marker,
+        color=colour,
+        label=label,
+    )
     return x
 
 
 def sigmoid_centre_w(r: ClaimResult, campaigns: Campaigns):
     g = r.hopper["g"]
     fig, ax = _axes()
-    series = [(r.spec.campaign, HOPPER, r.label)] + [(c["campaign"], OTHERS[i % len(OTHERS)], c["label"])
-                                                      for i, c in enumerate(r.compared)]
+    series = [(r.spec.campaign, HOPPER, r.label)] + [
+        (c["campaign"], OTHERS[i % len(OTHERS)], c["label"]) for i, c in enumerate(r.compared)
+    ]
     xs = []
     for name, colour, label in series:
         data = campaigns[name]
@@ -76,8 +86,14 @@ def sigmoid_centre_w(r: ClaimResult, campaigns: Campaigns):
     p = r.paper
     if "value" in p:
         if p.get("kind") == "lower bound":
-            ax.axvspan(p["value"], max(np.concatenate(xs).max(), p["value"]) + 0.05, color="0.5", alpha=0.12, hatch="//",
-                       label=f"paper: centre > {wd(p['value'])}")
+            ax.axvspan(
+                p["value"],
+                max(np.concatenate(xs).max(), p["value"]) + 0.05,
+                color="0.5",
+                alpha=0.12,
+                hatch="//",
+                label=f"paper: centre > {wd(p['value'])}",
+            )
         else:
             ax.axvline(p["value"], **PAPER_STYLE, label=f"paper: {p['value']:.2f} ({p['kind']} from Fig. 3b)")
     ax.axhline(0.5, color="0.85", lw=0.6)
@@ -93,8 +109,17 @@ def sigmoid_centre_g(r: ClaimResult, campaigns: Campaigns):
     fig, ax = _axes()
     x = np.array([c.g for c in conds])
     p = np.array([c.p_clog for c in conds])
-    ax.errorbar(x, p, yerr=_asymmetric(p, [c.p_low for c in conds], [c.p_high for c in conds]), ls="none", capsize=2,
-                ms=5, marker="o", color=HOPPER, label=f"{r.label} (Wilson 95 %)")
+    ax.errorbar(
+        x,
+        p,
+        yerr=_asymmetric(p, [c.p_low for c in conds], [c.p_high for c in conds]),
+        ls="none",
+        capsize=2,
+        ms=5,
+        marker="o",
+        color=HOPPER,
+        label=f"{r.label} (Wilson 95 %)",
+    )
     gg = np.geomspace(min(x.min(), 1e-4) / 1.5, max(x.max(), 1e-2) * 1.5, 300)
     fit = data.sigmoid_g(w).fit
     h = r.hopper
@@ -104,8 +129,12 @@ def sigmoid_centre_g(r: ClaimResult, campaigns: Campaigns):
     if "value" in r.paper:
         s = r.paper.get("s")
         if s:
-            ax.plot(gg, sigmoid(np.log(gg), math.log(r.paper["value"]), s), **PAPER_STYLE,
-                    label=f"paper's Fig. 3b fit, g_c = {r.paper['value']:.2g}")
+            ax.plot(
+                gg,
+                sigmoid(np.log(gg), math.log(r.paper["value"]), s),
+                **PAPER_STYLE,
+                label=f"paper's Fig. 3b fit, g_c = {r.paper['value']:.2g}",
+            )
         else:
             ax.axvline(r.paper["value"], **PAPER_STYLE, label="paper's g_c")
     ax.axhline(0.5, color="0.85", lw=0.6)
@@ -120,8 +149,18 @@ def p_clog(r: ClaimResult, campaigns: Campaigns):
     data = campaigns[r.spec.campaign]
     fig, ax = _axes()
     _p_clog_points(ax, data.conditions_at_g(h["g"]), HOPPER, f"{r.label} (Wilson 95 %)")
-    ax.errorbar([h["w_over_d"]], [h["p_clog"]], yerr=_asymmetric([h["p_clog"]], [h["low"]], [h["high"]]), ls="none",
-                capsize=3, ms=10, marker="o", mfc="none", color="C3", label=f"the claim: {h['clogged']} of {h['decided']}")
+    ax.errorbar(
+        [h["w_over_d"]],
+        [h["p_clog"]],
+        yerr=_asymmetric([h["p_clog"]], [h["low"]], [h["high"]]),
+        ls="none",
+        capsize=3,
+        ms=10,
+        marker="o",
+        mfc="none",
+        color="C3",
+        label=f"the claim: {h['clogged']} of {h['decided']}",
+    )
     if "value" in r.paper:
         ax.plot([h["w_over_d"]], [r.paper["value"]], ls="none", marker="x", ms=9, color="0.3", label="paper")
     ax.set(xlabel=W_LABEL, ylabel=P_LABEL, ylim=(-0.03, 1.05))
@@ -140,8 +179,15 @@ def gompertz(r: ClaimResult, campaigns: Campaigns):
     width = max(1, n0 // 16)
     edges = np.arange(0, n0 + width, width)
     counts, _ = np.histogram(left, bins=edges)
-    ax.plot(0.5 * (edges[:-1] + edges[1:]), counts / (h["trials"] * width), ls="none", marker="o", ms=4, color=HOPPER,
-            label=f"hopper, {h['clogged']} clogs of {h['trials']}")
+    ax.plot(
+        0.5 * (edges[:-1] + edges[1:]),
+        counts / (h["trials"] * width),
+        ls="none",
+        marker="o",
+        ms=4,
+        color=HOPPER,
+        label=f"hopper, {h['clogged']} clogs of {h['trials']}",
+    )
     nn = np.linspace(0, n0, 300)
     if fit is not None:
         ax.plot(nn, fit.pdf(n0 - nn), color=HOPPER, lw=1.2, label="hopper's Gompertz fit")
@@ -168,8 +214,17 @@ def gompertz(r: ClaimResult, campaigns: Campaigns):
         ax2.contour(b_grid, h_grid, dev, levels=levels, colors=[HOPPER], linewidths=[1.2, 0.7], linestyles=["-", "--"])
         ax2.plot([fit.b], [fit.h0], marker="o", color=HOPPER, ls="none", label="hopper (joint 90 % and 99 % regions)")
         if paper is not None:
-            ax2.errorbar([paper.b], [paper.h0], xerr=[r.paper["b_err"]], yerr=[r.paper["h0_err"]], marker="x", color="0.3",
-                         ls="none", capsize=2, label=f"paper ± as quoted; p = {h['lr_p']:.2g}")
+            ax2.errorbar(
+                [paper.b],
+                [paper.h0],
+                xerr=[r.paper["b_err"]],
+                yerr=[r.paper["h0_err"]],
+                marker="x",
+                color="0.3",
+                ls="none",
+                capsize=2,
+                label=f"paper ± as quoted; p = {h['lr_p']:.2g}",
+            )
         ax2.set_yscale("log")
         ax2.set(xlabel="Gompertz $b$ (per particle)", ylabel="Gompertz $h_0$ (per particle)")
         ax2.legend(fontsize=7, frameon=False, loc="lower right")
@@ -186,8 +241,14 @@ def gompertz_ks(r: ClaimResult, campaigns: Campaigns):
         n, clogged, _ = data.sample(w, g)
         km = stats.ecdf(stats.CensoredData(uncensored=n[clogged], right=n[~clogged])).cdf
         colour = f"C{i}"
-        ax.step(km.quantiles, km.probabilities, where="post", color=colour, lw=1.0,
-                label=f"w/d = {wd(w)}: Kaplan–Meier; D = {row['ks_d']:.2g}, p = {row['ks_p']:.2g}")
+        ax.step(
+            km.quantiles,
+            km.probabilities,
+            where="post",
+            color=colour,
+            lw=1.0,
+            label=f"w/d = {wd(w)}: Kaplan–Meier; D = {row['ks_d']:.2g}, p = {row['ks_p']:.2g}",
+        )
         fit = data.gompertz(w, g)
         nn = np.linspace(0, data.n0, 300)
         ax.plot(nn, fit.cdf(nn), color=colour, lw=1.2, ls="--")
@@ -205,8 +266,16 @@ def n_left_at_clog(r: ClaimResult, campaigns: Campaigns):
         left = data.analysis.n_left_at_clog[data.condition(row["w_over_d"], g).key]
         ax.plot(row["w_over_d"] + rng.uniform(-0.04, 0.04, left.size), left, ls="none", marker=".", ms=3, color="0.75")
     ws = [row["w_over_d"] for row in r.hopper["rows"]]
-    ax.errorbar(ws, [row["mean"] for row in r.hopper["rows"]], yerr=[row["se"] for row in r.hopper["rows"]], ls="none",
-                marker="o", capsize=3, color=HOPPER, label="hopper: mean ± standard error (dots: each clog)")
+    ax.errorbar(
+        ws,
+        [row["mean"] for row in r.hopper["rows"]],
+        yerr=[row["se"] for row in r.hopper["rows"]],
+        ls="none",
+        marker="o",
+        capsize=3,
+        color=HOPPER,
+        label="hopper: mean ± standard error (dots: each clog)",
+    )
     if "means" in r.paper:
         ax.plot(ws, r.paper["means"], ls="none", marker="x", ms=9, color="0.3", label="paper: mean of its Fig. 5 fit")
     ax.set(xlabel=W_LABEL, ylabel=N_LABEL + " at the clog", ylim=(0, data.n0))
@@ -221,8 +290,17 @@ def gompertz_b_zero(r: ClaimResult, campaigns: Campaigns):
         rows = [row for row in r.hopper["rows"] if row["g"] == g]
         x = _dodge(np.array([row["w_over_d"] for row in rows]), i, len(gs), False)
         y = np.array([row["b"] for row in rows])
-        ax.errorbar(x, y, yerr=_asymmetric(y, [row["b_low"] for row in rows], [row["b_high"] for row in rows]), ls="none",
-                    marker="os^D"[i % 4], capsize=2, ms=5, color=f"C{i}", label=f"g = {g_text(g)}")
+        ax.errorbar(
+            x,
+            y,
+            yerr=_asymmetric(y, [row["b_low"] for row in rows], [row["b_high"] for row in rows]),
+            ls="none",
+            marker="os^D"[i % 4],
+            capsize=2,
+            ms=5,
+            color=f"C{i}",
+            label=f"g = {g_text(g)}",
+        )
     ax.axhline(0, **PAPER_STYLE, label="paper: b ≈ 0")
     ax.set(xlabel=W_LABEL, ylabel="Gompertz $b$ (per particle)")
     _finish(fig, ax, f"Gompertz b, {r.hopper['level']:.0%} profile-likelihood intervals (≥ {r.hopper['min_clogs']} clogs)")
@@ -238,13 +316,25 @@ def arch_mean(r: ClaimResult, campaigns: Campaigns):
         cs = [c for c in data.conditions_at_g(g) if c.arch_n > 0]
         if not cs:
             continue
-        ax.errorbar(_dodge(np.array([c.w_over_d for c in cs]), i, len(gs), False), [c.arch_mean for c in cs],
-                    yerr=[c.arch_se if np.isfinite(c.arch_se) else 0 for c in cs], ls="none", capsize=2, ms=4,
-                    marker="osD^v"[i % 5], color=plt.get_cmap("plasma")(0.85 * i / max(1, len(gs) - 1)),
-                    label=f"g = {g_text(g)}")
+        ax.errorbar(
+            _dodge(np.array([c.w_over_d for c in cs]), i, len(gs), False),
+            [c.arch_mean for c in cs],
+            yerr=[c.arch_se if np.isfinite(c.arch_se) else 0 for c in cs],
+            ls="none",
+            capsize=2,
+            ms=4,
+            marker="osD^v"[i % 5],
+            color=plt.get_cmap("plasma")(0.85 * i / max(1, len(gs) - 1)),
+            label=f"g = {g_text(g)}",
+        )
     ax.axvspan(h["w_min"], h["w_max"], color="0.9", zorder=0)
-    ax.plot([h["w_min"], h["w_max"]], [h["mean"]] * 2, color=HOPPER, lw=2,
-            label=f"hopper: pooled mean {h['mean']:.2f} ± {h['se']:.2g}")
+    ax.plot(
+        [h["w_min"], h["w_max"]],
+        [h["mean"]] * 2,
+        color=HOPPER,
+        lw=2,
+        label=f"hopper: pooled mean {h['mean']:.2f} ± {h['se']:.2g}",
+    )
     if "value" in r.paper:
         ax.plot([h["w_min"], h["w_max"]], [r.paper["value"]] * 2, **PAPER_STYLE, label=f"paper: {r.paper['value']:g}")
     ax.set(xlabel=W_LABEL, ylabel="mean arch size (particles)")
@@ -256,17 +346,42 @@ def centre_difference(r: ClaimResult, campaigns: Campaigns):
     fig, ax = _axes()
     rows = r.hopper["rows"]
     g = np.array([row["g"] for row in rows])
-    ax.errorbar(g, [row["centre"] for row in rows], yerr=[row["centre_se"] for row in rows], marker="o", capsize=2,
-                color=HOPPER, label=f"{r.label} ({r.spec.campaign})")
+    ax.errorbar(
+        g,
+        [row["centre"] for row in rows],
+        yerr=[row["centre_se"] for row in rows],
+        marker="o",
+        capsize=2,
+        color=HOPPER,
+        label=f"{r.label} ({r.spec.campaign})",
+    )
     other = r.hopper["minus"]
-    ax.errorbar(g, [row["other"] for row in rows], yerr=[row["other_se"] for row in rows], marker="s", capsize=2,
-                color="C1", label=f"{campaigns.spec.campaigns[other].label} ({other})")
+    ax.errorbar(
+        g,
+        [row["other"] for row in rows],
+        yerr=[row["other_se"] for row in rows],
+        marker="s",
+        capsize=2,
+        color="C1",
+        label=f"{campaigns.spec.campaigns[other].label} ({other})",
+    )
     for i, c in enumerate(r.compared):
-        ax.errorbar(g, [row["centre"] for row in c["hopper"]["rows"]], yerr=[row["centre_se"] for row in c["hopper"]["rows"]],
-                    marker="^", capsize=2, color=OTHERS[i % len(OTHERS)], label=c["label"])
+        ax.errorbar(
+            g,
+            [row["centre"] for row in c["hopper"]["rows"]],
+            yerr=[row["centre_se"] for row in c["hopper"]["rows"]],
+            marker="^",
+            capsize=2,
+            color=OTHERS[i % len(OTHERS)],
+            label=c["label"],
+        )
     if r.paper.get("kind") == "upper bound":
-        ax.plot(g, [row["other"] + r.paper["value"] for row in rows], **PAPER_STYLE,
-                label=f"paper's bound: {other} + {r.paper['value']:g}")
+        ax.plot(
+            g,
+            [row["other"] + r.paper["value"] for row in rows],
+            **PAPER_STYLE,
+            label=f"paper's bound: {other} + {r.paper['value']:g}",
+        )
     ax.set_xscale("log")
     ax.invert_xaxis()
     ax.set(xlabel=G_LABEL + " (harder to the right)", ylabel=r"sigmoid centre $w/d$ at $P_\mathrm{clog} = 1/2$")
@@ -280,11 +395,23 @@ def centre_steps(r: ClaimResult, campaigns: Campaigns):
     x = simulation_delta_over_d(h["g"])
     ax.errorbar(x, h["centres"], yerr=h["centres_se"], marker="o", capsize=2, color=HOPPER, label=f"{r.label}")
     for s, x0, x1, y0, y1 in zip(h["steps"], x[:-1], x[1:], h["centres"][:-1], h["centres"][1:]):
-        ax.annotate(f"{s['step']:+.2f}", (math.sqrt(x0 * x1), 0.5 * (y0 + y1)), fontsize=7, xytext=(4, -10),
-                    textcoords="offset points", color=HOPPER)
+        ax.annotate(
+            f"{s['step']:+.2f}",
+            (math.sqrt(x0 * x1), 0.5 * (y0 + y1)),
+            fontsize=7,
+            xytext=(4, -10),
+            textcoords="offset points",
+            color=HOPPER,
+        )
     rows = reference.load()["fig3b_sigmoid_in_ln_g"]["rows"]
-    ax.plot(simulation_delta_over_d([row["g_centre"] for row in rows]), [row["w_over_d"] for row in rows], ls="none",
-            marker="x", color="0.3", label="paper's Fig. 3b centres")
+    ax.plot(
+        simulation_delta_over_d([row["g_centre"] for row in rows]),
+        [row["w_over_d"] for row in rows],
+        ls="none",
+        marker="x",
+        color="0.3",
+        label="paper's Fig. 3b centres",
+    )
     ax.set_xscale("log")
     ax.invert_xaxis()
     ax.set(xlabel=SOFT_LABEL + " (harder to the right)", ylabel=r"sigmoid centre $w/d$ at $P_\mathrm{clog} = 1/2$")
@@ -293,9 +420,16 @@ def centre_steps(r: ClaimResult, campaigns: Campaigns):
 
 
 DRAW = {
-    "sigmoid_centre_w": sigmoid_centre_w, "sigmoid_centre_g": sigmoid_centre_g, "p_clog": p_clog, "gompertz": gompertz,
-    "gompertz_ks": gompertz_ks, "n_left_at_clog": n_left_at_clog, "gompertz_b_zero": gompertz_b_zero,
-    "arch_mean": arch_mean, "centre_difference": centre_difference, "centre_steps": centre_steps,
+    "sigmoid_centre_w": sigmoid_centre_w,
+    "sigmoid_centre_g": sigmoid_centre_g,
+    "p_clog": p_clog,
+    "gompertz": gompertz,
+    "gompertz_ks": gompertz_ks,
+    "n_left_at_clog": n_left_at_clog,
+    "gompertz_b_zero": gompertz_b_zero,
+    "arch_mean": arch_mean,
+    "centre_difference": centre_difference,
+    "centre_steps": centre_steps,
 }
 
 

@@ -65,8 +65,7 @@ class Comparison:
 def _keys(c: Campaign) -> dict[tuple[float, float, int, int], int]:
     t = c.trials
     return {
-        (float(t["w_over_d"][k]), float(t["g"][k]), int(t["n_particles"][k]), int(t["seed"][k])): k
-        for k in range(c.n_trials)
+        (float(t["w_over_d"][k]), float(t["g"][k]), int(t["n_particles"][k]), int(t["seed"][k])): k for k in range(c.n_trials)
     }
 
 

@@ -25,7 +25,9 @@ UPPER = 0.9
 LOWER = 0.3
 
 
-def window_from_exit_times(exit_times: np.ndarray, n0: int, upper: float = UPPER, lower: float = LOWER) -> tuple[float, float] | None:
+def window_from_exit_times(
+    exit_times: np.ndarray, n0: int, upper: float = UPPER, lower: float = LOWER
+) -> tuple[float, float] | None:
     """(particles out, time taken) of one trial from its particles' exit times
     (NaN: never left), or None when fewer than (1 - lower) N0 left."""
     t = np.sort(np.asarray(exit_times, dtype=np.float64)[np.isfinite(exit_times)])
@@ -36,7 +38,9 @@ def window_from_exit_times(exit_times: np.ndarray, n0: int, upper: float = UPPER
     return float(k_lo - k_hi), float(t[k_lo - 1] - t[k_hi - 1])
 
 
-def window_from_counts(times: np.ndarray, in_hopper: np.ndarray, n0: int, upper: float = UPPER, lower: float = LOWER) -> tuple[float, float] | None:
+def window_from_counts(
+    times: np.ndarray, in_hopper: np.ndarray, n0: int, upper: float = UPPER, lower: float = LOWER
+) -> tuple[float, float] | None:
     """(particles out, time taken) from the count in the hopper at sampled times
     (the 2017 code's saved frames): the crossing times of upper N0 and lower N0,
     interpolated linearly between samples; None when the count never falls to lower N0."""

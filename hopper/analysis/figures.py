@@ -70,8 +70,9 @@ def _figure() -> tuple[Figure, plt.Axes]:
     return fig, ax
 
 
-def _legend(ax: plt.Axes, title: str | None, extra: list | None = None, loc: str = "upper left",
-            anchor: tuple[float, float] = (1.02, 1.0)) -> Legend:
+def _legend(
+    ax: plt.Axes, title: str | None, extra: list | None = None, loc: str = "upper left", anchor: tuple[float, float] = (1.02, 1.0)
+) -> Legend:
     """Legend outside the axes, on the right, so it never hides data, in columns
     of at most LEGEND_ROWS entries; `extra` handles (labelled artists that are
     not drawn, e.g. what the symbols mean) come after the axes' own.
@@ -79,8 +80,18 @@ def _legend(ax: plt.Axes, title: str | None, extra: list | None = None, loc: str
     handles, labels = ax.get_legend_handles_labels()
     handles += list(extra or [])
     labels += [h.get_label() for h in extra or []]
-    return ax.legend(handles, labels, title=title, fontsize=7, title_fontsize=8, frameon=False, loc=loc,
-                     ncol=max(1, math.ceil(len(handles) / LEGEND_ROWS)), bbox_to_anchor=anchor, borderaxespad=0.0)
+    return ax.legend(
+        handles,
+        labels,
+        title=title,
+        fontsize=7,
+        title_fontsize=8,
+        frameon=False,
+        loc=loc,
+        ncol=max(1, math.ceil(len(handles) / LEGEND_ROWS)),
+        bbox_to_anchor=anchor,
+        borderaxespad=0.0,
+    )
 
 
 def _key(label: str, **style) -> Line2D:
@@ -161,8 +172,16 @@ def fig3a(a: Analysis, st: _Styles, paper: bool) -> Figure | str:
         s = st.g(g)
         x = np.array([c.w_over_d for c in cs])
         p = np.array([c.p_clog for c in cs])
-        ax.errorbar(x, p, yerr=_asymmetric(p, [c.p_low for c in cs], [c.p_high for c in cs]), ls="none",
-                    capsize=2, ms=5, label=_g_text(g), **s)
+        ax.errorbar(
+            x,
+            p,
+            yerr=_asymmetric(p, [c.p_low for c in cs], [c.p_high for c in cs]),
+            ls="none",
+            capsize=2,
+            ms=5,
+            label=_g_text(g),
+            **s,
+        )
         if fits.get(g) is not None:
             xx = np.linspace(x.min(), x.max(), 200)
             ax.plot(xx, fits[g].predict(xx), color=s["color"], lw=1.2)
@@ -185,18 +204,36 @@ def fig3b(a: Analysis, st: _Styles, paper: bool) -> Figure | str:
         s = st.w(w)
         x = np.array([c.g for c in cs])
         p = np.array([c.p_clog for c in cs])
-        ax.errorbar(x, p, yerr=_asymmetric(p, [c.p_low for c in cs], [c.p_high for c in cs]), ls="none",
-                    capsize=2, ms=5, label=f"{w:g}", **s)
+        ax.errorbar(
+            x,
+            p,
+            yerr=_asymmetric(p, [c.p_low for c in cs], [c.p_high for c in cs]),
+            ls="none",
+            capsize=2,
+            ms=5,
+            label=f"{w:g}",
+            **s,
+        )
         if fits.get(w) is not None:
             ax.plot(gg, fits[w].predict(np.log(gg)), color=s["color"], lw=1.2)
     if paper:
         ref = reference.load()["fig3b_sigmoid_in_ln_g"]
         gp = np.geomspace(min(gg[0], 1e-4), max(gg[-1], 3e-2), 200)
         for i, row in enumerate(ref["rows"]):
-            ax.plot(gp, sigmoid(np.log(gp), math.log(row["g_centre"]), row["s"]), **PAPER_STYLE,
-                    label="paper Fig. 3b fits (dashed),\n$N_0$ = 800, labelled by w/d" if i == 0 else None)
-            ax.annotate(f"{row['w_over_d']:g}", (row["g_centre"], 0.5), fontsize=6, color="0.35",
-                        xytext=(2, 2), textcoords="offset points")
+            ax.plot(
+                gp,
+                sigmoid(np.log(gp), math.log(row["g_centre"]), row["s"]),
+                **PAPER_STYLE,
+                label="paper Fig. 3b fits (dashed),\n$N_0$ = 800, labelled by w/d" if i == 0 else None,
+            )
+            ax.annotate(
+                f"{row['w_over_d']:g}",
+                (row["g_centre"], 0.5),
+                fontsize=6,
+                color="0.35",
+                xytext=(2, 2),
+                textcoords="offset points",
+            )
     ax.set_xscale("log")
     ax.set(xlabel=G_LABEL, ylabel=r"clogging probability $P_\mathrm{clog}$", ylim=(-0.03, 1.03))
     _legend(ax, "$w/d$")
@@ -224,25 +261,48 @@ def fig4a(a: Analysis, st: _Styles, paper: bool) -> Figure | str:
         return "no sigmoid fit"
     fig, ax = _figure()
     if x.size:
-        ax.errorbar(x, y, yerr=e, ls="none", marker="o", ms=5, capsize=2, color="C0",
-                    label=r"simulation, fits in $w/d$ at fixed $g$")
+        ax.errorbar(
+            x, y, yerr=e, ls="none", marker="o", ms=5, capsize=2, color="C0", label=r"simulation, fits in $w/d$ at fixed $g$"
+        )
     if g_rows:
         xc = simulation_delta_over_d([r.centre for r in g_rows])
         xe = simulation_delta_over_d([r.centre_se for r in g_rows])
-        ax.errorbar(xc, [r.fixed for r in g_rows], xerr=xe, ls="none", marker="s", ms=5, capsize=2, color="C1",
-                    mfc="none", label=r"simulation, fits in $\ln g$ at fixed $w/d$")
+        ax.errorbar(
+            xc,
+            [r.fixed for r in g_rows],
+            xerr=xe,
+            ls="none",
+            marker="s",
+            ms=5,
+            capsize=2,
+            color="C1",
+            mfc="none",
+            label=r"simulation, fits in $\ln g$ at fixed $w/d$",
+        )
     if paper:
         ref = reference.load()
         rows = ref["fig3b_sigmoid_in_ln_g"]["rows"]
-        ax.plot(simulation_delta_over_d([r["g_centre"] for r in rows]), [r["w_over_d"] for r in rows],
-                ls="none", marker="x", color="0.3", label="paper Fig. 3b centres, $N_0$ = 800")
+        ax.plot(
+            simulation_delta_over_d([r["g_centre"] for r in rows]),
+            [r["w_over_d"] for r in rows],
+            ls="none",
+            marker="x",
+            color="0.3",
+            label="paper Fig. 3b centres, $N_0$ = 800",
+        )
         table = {r["particle"]: r for r in ref["table_I"]["rows"]}
         dens = ref["densities"]["values_kg_m3"]
         for i, (name, grp) in enumerate(_group_rows(ref["experiment_centres"]["rows"], "particle").items()):
             p = table[name]
             xs = [hertz_delta_over_d(p["d_mm"] * 1e-3, p["E_star_kPa"] * 1e3, dens[name], r["theta_deg"]) for r in grp]
-            ax.plot(xs, [r["w_over_d_half"] for r in grp], ls="none", marker="^v<>"[i % 4], color=f"C{i + 2}",
-                    label=f"paper, experiment ($N_0$ = 200): {name}")
+            ax.plot(
+                xs,
+                [r["w_over_d_half"] for r in grp],
+                ls="none",
+                marker="^v<>"[i % 4],
+                color=f"C{i + 2}",
+                label=f"paper, experiment ($N_0$ = 200): {name}",
+            )
     ax.set_xscale("log")
     ax.set(xlabel=SOFT_LABEL, ylabel=r"sigmoid centre $w/d$ at $P_\mathrm{clog}=1/2$")
     _legend(ax, None)
@@ -263,8 +323,7 @@ def fig4b(a: Analysis, st: _Styles, paper: bool) -> Figure | str:
     if not x.size:
         return r"no sigmoid fit in w/d"
     fig, ax = _figure()
-    ax.errorbar(x, y, yerr=e, ls="none", marker="o", ms=5, capsize=2, color="C0",
-                label=r"simulation, fits in $w/d$ at fixed $g$")
+    ax.errorbar(x, y, yerr=e, ls="none", marker="o", ms=5, capsize=2, color="C0", label=r"simulation, fits in $w/d$ at fixed $g$")
     ax.set_xscale("log")
     ax.set(xlabel=SOFT_LABEL, ylabel="sigmoid width $s$ (mean diameters)")
     _legend(ax, None)
@@ -305,8 +364,16 @@ def fig5a(a: Analysis, st: _Styles, paper: bool, g: float) -> Figure | str:
         shown += [b.probability for b in bins]
         x = np.array([b.n_left_start for b in bins])
         p = np.array([b.probability for b in bins])
-        ax.errorbar(x, p, yerr=_asymmetric(p, [b.low for b in bins], [b.high for b in bins]), ls="none", capsize=2,
-                    ms=4, label=f"{c.w_over_d:g}", **s)
+        ax.errorbar(
+            x,
+            p,
+            yerr=_asymmetric(p, [b.low for b in bins], [b.high for b in bins]),
+            ls="none",
+            capsize=2,
+            ms=4,
+            label=f"{c.w_over_d:g}",
+            **s,
+        )
         nn = np.linspace(HAZARD_WIDTH, c.n_particles, 200)
         if fit is not None:
             ax.plot(nn, fit.clog_probability_next(nn, HAZARD_WIDTH), color=s["color"], lw=1.2)
@@ -317,8 +384,7 @@ def fig5a(a: Analysis, st: _Styles, paper: bool, g: float) -> Figure | str:
     if shown:
         ax.set_ylim(min(shown) / 5, min(1.5, 3 * max(shown)))
     ax.set(xlabel=N_LABEL, ylabel=f"P(clog in the next {HAZARD_WIDTH} particles out)")
-    keys = [_key("observed (bins with a clog)", color="k", marker="o", ls="none", ms=4),
-            _key("Gompertz fit", color="k", lw=1.2)]
+    keys = [_key("observed (bins with a clog)", color="k", marker="o", ls="none", ms=4), _key("Gompertz fit", color="k", lw=1.2)]
     if paper and any(_paper_gompertz(c.w_over_d, g, c.n_particles) for c, _ in conds):
         keys.append(_key("paper Fig. 5 Gompertz fit", color="k", ls="--", lw=1.0))
     _legend(ax, "$w/d$ (colour)", keys)
@@ -355,9 +421,11 @@ def fig5b(a: Analysis, st: _Styles, paper: bool, g: float) -> Figure | str:
     ax.axvline(0, color="0.8", lw=0.6)
     ax.set_ylim(bottom=0)
     ax.set(xlabel=N_LABEL + r"  (left of 0: $P$(no clog)/50)", ylabel="probability per particle $P(N)$")
-    keys = [_key("filled: N at the clog (histogram)", color="k", marker="o", ls="none", ms=4),
-            _key("open, left of 0: P(no clog)/50 observed", color="k", marker="o", mfc="none", ls="none", ms=6),
-            _key("line: Gompertz pdf;\nsegment: its P(no clog)/50", color="k", lw=1.2)]
+    keys = [
+        _key("filled: N at the clog (histogram)", color="k", marker="o", ls="none", ms=4),
+        _key("open, left of 0: P(no clog)/50 observed", color="k", marker="o", mfc="none", ls="none", ms=6),
+        _key("line: Gompertz pdf;\nsegment: its P(no clog)/50", color="k", lw=1.2),
+    ]
     if paper and any(_paper_gompertz(c.w_over_d, g, c.n_particles) for c, _ in conds):
         keys.append(_key("paper Fig. 5 Gompertz fit", color="k", ls="--", lw=1.0))
     _legend(ax, "$w/d$ (colour)", keys)
@@ -393,14 +461,30 @@ def _gompertz_figure(a: Analysis, st: _Styles, paper: bool, param: str, versus: 
         keep = y > 0 if log_y else np.ones_like(y, dtype=bool)
         dropped += int(np.count_nonzero(~keep))
         if keep.any():
-            ax.errorbar(_dodge(x[keep], i, len(pts), versus == "g"), y[keep], yerr=_asymmetric(y[keep], lo[keep], hi[keep]), ls="none", capsize=2, ms=5,
-                        label=_g_text(key) if group_attr == "g" else f"{key:g}", **s)
+            ax.errorbar(
+                _dodge(x[keep], i, len(pts), versus == "g"),
+                y[keep],
+                yerr=_asymmetric(y[keep], lo[keep], hi[keep]),
+                ls="none",
+                capsize=2,
+                ms=5,
+                label=_g_text(key) if group_attr == "g" else f"{key:g}",
+                **s,
+            )
     ref = reference.load()["fig5_gompertz"]
     # b and h0 are rates per particle out: comparable only at the paper's N0
     if paper and a.n_particles_values == [ref["n_particles"]]:
         xs = [r["w_over_d"] for r in ref["rows"]] if versus == "w_over_d" else [ref["g"]] * len(ref["rows"])
-        ax.errorbar(xs, [r[param] for r in ref["rows"]], yerr=[r[param + "_err"] for r in ref["rows"]], ls="none",
-                    marker="x", color="0.3", capsize=2, label=f"paper Fig. 5 ($g/F_0$ = {ref['g']:g}), ± its error")
+        ax.errorbar(
+            xs,
+            [r[param] for r in ref["rows"]],
+            yerr=[r[param + "_err"] for r in ref["rows"]],
+            ls="none",
+            marker="x",
+            color="0.3",
+            capsize=2,
+            label=f"paper Fig. 5 ($g/F_0$ = {ref['g']:g}), ± its error",
+        )
     if versus == "g":
         gg = np.geomspace(min(a.conditions, key=lambda c: c.g).g, max(a.conditions, key=lambda c: c.g).g, 50)
         if param == "b":
@@ -424,8 +508,11 @@ def _gompertz_figure(a: Analysis, st: _Styles, paper: bool, param: str, versus: 
     fig_no = {"w_over_d": "6", "g": "7"}[versus] + {"b": "a", "h0": "b"}[param]
     note = f"; {dropped} fit(s) with {param} <= 0 not shown" if dropped else ""
     ticks = "; ticks at the bottom: $P_\\mathrm{clog} = 1/2$ by the sigmoid fits" if param == "h0" else ""
-    ax.set_title(f"Fig. {fig_no}: bars: {int(round(100 * _level(a)))}% profile-likelihood intervals{note}\n"
-                 f"(series offset slightly in x for legibility{ticks})", fontsize=8)
+    ax.set_title(
+        f"Fig. {fig_no}: bars: {int(round(100 * _level(a)))}% profile-likelihood intervals{note}\n"
+        f"(series offset slightly in x for legibility{ticks})",
+        fontsize=8,
+    )
     return _finish(fig)
 
 
@@ -476,9 +563,16 @@ def fig9a(a: Analysis, st: _Styles, paper: bool) -> Figure | str:
         return "no arches recorded"
     fig, ax = _figure()
     for g, cs in groups.items():
-        ax.errorbar([c.w_over_d for c in cs], [c.arch_mean for c in cs],
-                    yerr=[0 if not np.isfinite(c.arch_se) else c.arch_se for c in cs], ls="none", capsize=2, ms=5,
-                    label=_g_text(g), **st.g(g))
+        ax.errorbar(
+            [c.w_over_d for c in cs],
+            [c.arch_mean for c in cs],
+            yerr=[0 if not np.isfinite(c.arch_se) else c.arch_se for c in cs],
+            ls="none",
+            capsize=2,
+            ms=5,
+            label=_g_text(g),
+            **st.g(g),
+        )
     top = max(c.arch_mean + (c.arch_se if np.isfinite(c.arch_se) else 0.0) for cs in groups.values() for c in cs)
     if paper:
         ref = reference.load()["arch_plateau"]
@@ -493,8 +587,15 @@ def fig9a(a: Analysis, st: _Styles, paper: bool) -> Figure | str:
 
 
 FIGURES: dict[str, Callable] = {
-    "fig3a": fig3a, "fig3b": fig3b, "fig4a": fig4a, "fig4b": fig4b, "fig6a": fig6a, "fig6b": fig6b,
-    "fig7a": fig7a, "fig7b": fig7b, "fig9a": fig9a,
+    "fig3a": fig3a,
+    "fig3b": fig3b,
+    "fig4a": fig4a,
+    "fig4b": fig4b,
+    "fig6a": fig6a,
+    "fig6b": fig6b,
+    "fig7a": fig7a,
+    "fig7b": fig7b,
+    "fig9a": fig9a,
 }
 PER_G_FIGURES: dict[str, Callable] = {"fig5a": fig5a, "fig5b": fig5b}
 
@@ -513,8 +614,9 @@ def build_figures(analysis: Analysis, paper: bool = False) -> Iterator[tuple[str
         yield name, job()
 
 
-def make_figures(analysis: Analysis, out_dir: str | Path, paper: bool = False,
-                 formats: tuple[str, ...] = ("png", "pdf")) -> tuple[list[Path], list[str]]:
+def make_figures(
+    analysis: Analysis, out_dir: str | Path, paper: bool = False, formats: tuple[str, ...] = ("png", "pdf")
+) -> tuple[list[Path], list[str]]:
     """Write every figure the data support; returns (paths written, skipped reasons).
 
     Fig. 5a/5b are drawn once per g, as fig5a_g<g>.  Raises AnalysisError if the
@@ -522,8 +624,7 @@ def make_figures(analysis: Analysis, out_dir: str | Path, paper: bool = False,
     """
     n0s = analysis.n_particles_values
     if len(n0s) > 1:
-        raise AnalysisError(f"the trials mix N0 = {', '.join(map(str, n0s))} particles; "
-                            "draw one N0 at a time (--particles)")
+        raise AnalysisError(f"the trials mix N0 = {', '.join(map(str, n0s))} particles; draw one N0 at a time (--particles)")
     written, skipped = [], []
     for name, fig in build_figures(analysis, paper):
         if isinstance(fig, str):
@@ -565,8 +666,16 @@ def configurations_plot(analyses: list[tuple[str, Analysis]]) -> Figure | None:
         colour, marker = colours(labels.index(label) % 10), markers[gs.index(g) % len(markers)]
         x = np.array([c.w_over_d for c in cs])
         p = np.array([c.p_clog for c in cs])
-        ax.errorbar(x, p, yerr=_asymmetric(p, [c.p_low for c in cs], [c.p_high for c in cs]), ls="none", capsize=2,
-                    ms=5, marker=marker, color=colour)
+        ax.errorbar(
+            x,
+            p,
+            yerr=_asymmetric(p, [c.p_low for c in cs], [c.p_high for c in cs]),
+            ls="none",
+            capsize=2,
+            ms=5,
+            marker=marker,
+            color=colour,
+        )
         fit = next((r.fit for r in a.sigmoid_w if r.fixed == g and r.fit is not None), None)
         if fit is not None:
             xx = np.linspace(x.min(), x.max(), 200)
@@ -575,19 +684,36 @@ def configurations_plot(analyses: list[tuple[str, Analysis]]) -> Figure | None:
     by_colour = [_key(label, color=colours(i % 10), marker="s", ls="-", ms=5) for i, label in enumerate(labels)]
     by_marker = [_key(_g_text(g), color="0.3", marker=markers[i % len(markers)], ls="none", ms=5)
                  for i, g in enumerate(gs)]  # fmt: skip
-    first = ax.legend(handles=by_colour, title="configuration (colour)", fontsize=7, title_fontsize=8, frameon=False,
-                      loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
+    first = ax.legend(
+        handles=by_colour,
+        title="configuration (colour)",
+        fontsize=7,
+        title_fontsize=8,
+        frameon=False,
+        loc="upper left",
+        bbox_to_anchor=(1.02, 1.0),
+        borderaxespad=0.0,
+    )
     ax.add_artist(first)
     first.set_clip_on(False)  # add_artist clips to the axes; layouts then leave the legend out
-    ax.legend(handles=by_marker, title="$g/F_0$ (marker)", fontsize=7, title_fontsize=8, frameon=False,
-              loc="lower left", bbox_to_anchor=(1.02, 0.0), borderaxespad=0.0,
-              ncol=max(1, math.ceil(len(by_marker) / (LEGEND_ROWS - len(by_colour) - 2))))
+    ax.legend(
+        handles=by_marker,
+        title="$g/F_0$ (marker)",
+        fontsize=7,
+        title_fontsize=8,
+        frameon=False,
+        loc="lower left",
+        bbox_to_anchor=(1.02, 0.0),
+        borderaxespad=0.0,
+        ncol=max(1, math.ceil(len(by_marker) / (LEGEND_ROWS - len(by_colour) - 2))),
+    )
     ax.set_title(f"P_clog by configuration: lines are sigmoid fits; {WILSON_BARS}", fontsize=9)
     return _finish(fig)
 
 
-def configurations_figure(analyses: list[tuple[str, Analysis]], out_dir: str | Path,
-                          formats: tuple[str, ...] = ("png", "pdf")) -> list[Path]:
+def configurations_figure(
+    analyses: list[tuple[str, Analysis]], out_dir: str | Path, formats: tuple[str, ...] = ("png", "pdf")
+) -> list[Path]:
     """Write :func:`configurations_plot` as p_clog_by_configuration.*; returns the
     paths ([] if fewer than two configurations have a curve)."""
     fig = configurations_plot(analyses)

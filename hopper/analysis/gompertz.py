@@ -150,7 +150,8 @@ class _Likelihood:
         for the two reparametrisations used (ln h0 and ln eta fixed)."""
         res = optimize.minimize_scalar(
             lambda b: -self.loglik(log_lambda0_of_b(b), b),
-            bounds=(b_lo, self.b_bound), method="bounded",
+            bounds=(b_lo, self.b_bound),
+            method="bounded",
             options={"xatol": 1e-6 / self.t_max},
         )
         return -float(res.fun)
@@ -174,8 +175,7 @@ def _profile_end(deviance, psi_hat: float, direction: float, step: float, limit:
         inner, h = outer, 2.0 * h
 
 
-def fit_gompertz(n: np.ndarray, clogged: np.ndarray, n0: float, level: float = 0.90,
-                 intervals: bool = True) -> GompertzFit:
+def fit_gompertz(n: np.ndarray, clogged: np.ndarray, n0: float, level: float = 0.90, intervals: bool = True) -> GompertzFit:
     """Censored maximum-likelihood fit of the Gompertz distribution.
 
     Args:
@@ -206,8 +206,9 @@ def fit_gompertz(n: np.ndarray, clogged: np.ndarray, n0: float, level: float = 0
     if n.max() == 0:
         raise FitError("every trial clogged before any particle left: b is not identifiable")
     like = _Likelihood(n, clogged)
-    res = optimize.minimize_scalar(lambda b: -like.profile_b(b), bounds=(-like.b_bound, like.b_bound),
-                                   method="bounded", options={"xatol": 1e-9 / like.t_max})
+    res = optimize.minimize_scalar(
+        lambda b: -like.profile_b(b), bounds=(-like.b_bound, like.b_bound), method="bounded", options={"xatol": 1e-9 / like.t_max}
+    )
     b = float(res.x)
     l_max = -float(res.fun)
     lam0 = float(np.exp(like.log_lambda0_hat(b)))
@@ -232,9 +233,11 @@ def fit_gompertz(n: np.ndarray, clogged: np.ndarray, n0: float, level: float = 0
         # clogs at n ~ 0, say): no finite interval to profile then.
         if 0.0 < h0 < np.inf:
             log_h0 = float(np.log(h0))
-            h0_ci = _exp_ends(*(_profile_end(dev_log_h0, log_h0, d, 0.25, log_h0 + d * _LOG_SPAN, q) for d in (-1.0, 1.0)),
-                              log_h0)
+            h0_ci = _exp_ends(
+                *(_profile_end(dev_log_h0, log_h0, d, 0.25, log_h0 + d * _LOG_SPAN, q) for d in (-1.0, 1.0)), log_h0
+            )
         if b > 0:
+
             def dev_log_eta(psi):  # ln lambda0 = ln eta + ln b, b > 0
                 return 2 * (l_max - like.max_over_b(lambda bb: psi + np.log(bb), 1e-9 * b))
 
@@ -242,13 +245,23 @@ def fit_gompertz(n: np.ndarray, clogged: np.ndarray, n0: float, level: float = 0
             lo = _profile_end(dev_log_eta, log_eta, -1.0, 0.25, log_eta - _LOG_SPAN, q)
             # As eta -> inf with eta b fixed the model tends to b = 0, so the
             # upper end is open exactly when b = 0 lies inside b's interval.
-            hi = (log_eta + _LOG_SPAN if b_ci[0] <= 0
-                  else _profile_end(dev_log_eta, log_eta, 1.0, 0.25, log_eta + _LOG_SPAN, q))
+            hi = log_eta + _LOG_SPAN if b_ci[0] <= 0 else _profile_end(dev_log_eta, log_eta, 1.0, 0.25, log_eta + _LOG_SPAN, q)
             eta_ci = _exp_ends(lo, hi, log_eta)
     return GompertzFit(
-        n0=float(n0), n_trials=int(n.size), n_clogged=like.k, n_censored=int(n.size - like.k),
-        lambda0=lam0, b=b, b_ci=b_ci, h0=float(h0), h0_ci=h0_ci, eta=float(eta), eta_ci=eta_ci,
-        loglik=l_max, level=level, b_at_bound=bool(at_bound),
+        n0=float(n0),
+        n_trials=int(n.size),
+        n_clogged=like.k,
+        n_censored=int(n.size - like.k),
+        lambda0=lam0,
+        b=b,
+        b_ci=b_ci,
+        h0=float(h0),
+        h0_ci=h0_ci,
+        eta=float(eta),
+        eta_ci=eta_ci,
+        loglik=l_max,
+        level=level,
+        b_at_bound=bool(at_bound),
     )
 
 
@@ -275,8 +288,10 @@ def likelihood_ratio_test(fit: GompertzFit, n: np.ndarray, clogged: np.ndarray, 
 
 def _exp_ends(lo: float, hi: float, centre: float) -> tuple[float, float]:
     """exp of log-scale interval ends; ends left at the search limit become 0 / inf."""
-    return (0.0 if lo <= centre - _LOG_SPAN else float(np.exp(lo)),
-            float("inf") if hi >= centre + _LOG_SPAN else float(np.exp(hi)))
+    return (
+        0.0 if lo <= centre - _LOG_SPAN else float(np.exp(lo)),
+        float("inf") if hi >= centre + _LOG_SPAN else float(np.exp(hi)),
+    )
 
 
 def ks_distance(fit: GompertzFit, n: np.ndarray, clogged: np.ndarray) -> float:
@@ -324,8 +339,9 @@ def sample_counts(lambda0: float, b: float, limit: np.ndarray, rng: np.random.Ge
     return np.where(clogged, counts, limit), clogged
 
 
-def ks_bootstrap(fit: GompertzFit, n: np.ndarray, clogged: np.ndarray, limit: np.ndarray,
-                 n_boot: int, rng: np.random.Generator) -> GompertzFit:
+def ks_bootstrap(
+    fit: GompertzFit, n: np.ndarray, clogged: np.ndarray, limit: np.ndarray, n_boot: int, rng: np.random.Generator
+) -> GompertzFit:
     """Parametric-bootstrap p-value of the KS distance (Stute, Gonzalez Manteiga
     & Presedo Quindimil, 'Bootstrap based goodness-of-fit tests', Metrika 40, 243
     (1993)).

@@ -64,6 +64,15 @@ def hazard_table(n_out: np.ndarray, clogged: np.ndarray, n0: int, width: int = 5
         if at_risk <= 0:
             continue
         lo, hi = wilson_interval(clogs, max(clogs, int(round(at_risk))))
-        rows.append(HazardBin(n_left_start=int(n0) - start, n_left_end=int(n0) - end, at_risk=float(at_risk),
-                              clogs=clogs, probability=float(clogs / at_risk), low=lo, high=hi))
+        rows.append(
+            HazardBin(
+                n_left_start=int(n0) - start,
+                n_left_end=int(n0) - end,
+                at_risk=float(at_risk),
+                clogs=clogs,
+                probability=float(clogs / at_risk),
+                low=lo,
+                high=hi,
+            )
+        )
     return rows

@@ -31,7 +31,20 @@ def fig5_gompertz_fit(w_over_d: float, g: float, n0: int) -> GompertzFit | None:
         if math.isclose(w_over_d, r["w_over_d"], rel_tol=1e-6):
             lam0 = r["h0"] * math.exp(-n0 * r["b"])
             nan2 = (math.nan, math.nan)
-            return GompertzFit(n0=n0, n_trials=r["trials"], n_clogged=0, n_censored=0, lambda0=lam0, b=r["b"],
-                               b_ci=nan2, h0=r["h0"], h0_ci=nan2, eta=lam0 / r["b"], eta_ci=nan2,
-                               loglik=math.nan, level=math.nan, b_at_bound=False)
+            return GompertzFit(
+                n0=n0,
+                n_trials=r["trials"],
+                n_clogged=0,
+                n_censored=0,
+                lambda0=lam0,
+                b=r["b"],
+                b_ci=nan2,
+                h0=r["h0"],
+                h0_ci=nan2,
+                eta=lam0 / r["b"],
+                eta_ci=nan2,
+                loglik=math.nan,
+                level=math.nan,
+                b_at_bound=False,
+            )
     return None

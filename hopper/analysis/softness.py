@@ -49,8 +49,7 @@ def wall_delta_over_d(g: np.ndarray, F0: float = 1.0, rho: float = 1.0, R: float
     return rho * np.asarray(g, dtype=float) * R**2 / (2.0 * F0)
 
 
-def hertz_delta_over_d(d: float, E_star: float, density: float, theta_deg: float,
-                       g_earth: float = G_EARTH) -> float:
+def hertz_delta_over_d(d: float, E_star: float, density: float, theta_deg: float, g_earth: float = G_EARTH) -> float:
     """Hertz deformation of a sphere under its own weight, over its diameter.
 
     Hertz (Johnson, Contact Mechanics, 1985, sec. 4.2) for a sphere of radius
@@ -95,9 +94,14 @@ def experimental_softness(reference: dict) -> list[ExperimentalSoftness]:
     for p in reference["table_I"]["rows"]:
         rho = reference["densities"]["values_kg_m3"][p["particle"]]
         for theta in reference["tilt_angles_deg"]["values"]:
-            rows.append(ExperimentalSoftness(
-                particle=p["particle"], theta_deg=float(theta), d_mm=p["d_mm"],
-                E_star_kPa=p["E_star_kPa"], density_kg_m3=rho,
-                delta_over_d=hertz_delta_over_d(p["d_mm"] * 1e-3, p["E_star_kPa"] * 1e3, rho, theta),
-            ))
+            rows.append(
+                ExperimentalSoftness(
+                    particle=p["particle"],
+                    theta_deg=float(theta),
+                    d_mm=p["d_mm"],
+                    E_star_kPa=p["E_star_kPa"],
+                    density_kg_m3=rho,
+                    delta_over_d=hertz_delta_over_d(p["d_mm"] * 1e-3, p["E_star_kPa"] * 1e3, rho, theta),
+                )
+            )
     return rows

@@ -180,10 +180,7 @@ def fit_sigmoid(x: np.ndarray, k: np.ndarray, n: np.ndarray) -> SigmoidFit:
         raise FitError("always clogged: P_clog = 1 everywhere")
     x_clog, x_flow = x[k > 0], x[k < n]
     if not (x_clog.max() > x_flow.min() and x_clog.min() < x_flow.max()):
-        raise FitError(
-            "clogs and non-clogs are separated in x (the width would be 0); "
-            "add trials near the transition"
-        )
+        raise FitError("clogs and non-clogs are separated in x (the width would be 0); add trials near the transition")
 
     # Centre and scale x so the Hessian is well conditioned.
     xc, xs = float(np.mean(x)), float(np.std(x))
@@ -231,9 +228,14 @@ def fit_sigmoid(x: np.ndarray, k: np.ndarray, n: np.ndarray) -> SigmoidFit:
     loglik_sat = _binomial_loglik(k, n, k / n)
     pearson = float(np.sum((k - n * p_fit) ** 2 / np.maximum(n * p_fit * (1 - p_fit), 1e-300)))
     return SigmoidFit(
-        a=float(a), s=float(s),
-        a_se=float(np.sqrt(cov_as[0, 0])), s_se=float(np.sqrt(cov_as[1, 1])),
+        a=float(a),
+        s=float(s),
+        a_se=float(np.sqrt(cov_as[0, 0])),
+        s_se=float(np.sqrt(cov_as[1, 1])),
         cov_as=float(cov_as[0, 1]),
-        n_points=int(np.unique(x).size), n_trials=int(n.sum()),
-        loglik=loglik, deviance=float(2 * (loglik_sat - loglik)), pearson=pearson,
+        n_points=int(np.unique(x).size),
+        n_trials=int(n.sum()),
+        loglik=loglik,
+        deviance=float(2 * (loglik_sat - loglik)),
+        pearson=pearson,
     )

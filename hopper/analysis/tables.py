@@ -183,8 +183,12 @@ def normalise_table(table: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         "n_out": np.asarray(table["n_out"], dtype=np.int64),
         "arch_size": np.asarray(table["arch_size"], dtype=np.int64),
     }
-    if not (np.all(np.isfinite(out["w_over_d"])) and np.all(out["w_over_d"] > 0)
-            and np.all(np.isfinite(out["g"])) and np.all(out["g"] > 0)):
+    if not (
+        np.all(np.isfinite(out["w_over_d"]))
+        and np.all(out["w_over_d"] > 0)
+        and np.all(np.isfinite(out["g"]))
+        and np.all(out["g"] > 0)
+    ):
         raise AnalysisError("w/d and g must be positive numbers")
     bad = (out["n_out"] < 0) | (out["n_out"] > out["n_particles"])
     if bad.any():
@@ -215,14 +219,23 @@ def summarise_conditions(t: dict[str, np.ndarray]) -> list[Condition]:
         decided = clogged + drained
         lo, hi = wilson_interval(clogged, decided)
         arches = t["arch_size"][sel][(outcome == "clogged") & (t["arch_size"][sel] > 0)]
-        rows.append(Condition(
-            w_over_d=w, g=g, n_particles=int(n0), trials=int(sel.sum()), clogged=clogged, drained=drained,
-            timeout=int(np.count_nonzero(outcome == "timeout")),
-            p_clog=clogged / decided if decided else math.nan, p_low=lo, p_high=hi,
-            arch_n=int(arches.size),
-            arch_mean=float(arches.mean()) if arches.size else math.nan,
-            arch_se=float(arches.std(ddof=1) / math.sqrt(arches.size)) if arches.size > 1 else math.nan,
-        ))
+        rows.append(
+            Condition(
+                w_over_d=w,
+                g=g,
+                n_particles=int(n0),
+                trials=int(sel.sum()),
+                clogged=clogged,
+                drained=drained,
+                timeout=int(np.count_nonzero(outcome == "timeout")),
+                p_clog=clogged / decided if decided else math.nan,
+                p_low=lo,
+                p_high=hi,
+                arch_n=int(arches.size),
+                arch_mean=float(arches.mean()) if arches.size else math.nan,
+                arch_se=float(arches.std(ddof=1) / math.sqrt(arches.size)) if arches.size > 1 else math.nan,
+            )
+        )
     return rows
 
 
@@ -244,8 +257,7 @@ def _sigmoid_rows(conditions: list[Condition], variable: str) -> list[SigmoidRow
             fit, reason = fit_sigmoid(x, k, n), ""
         except FitError as exc:
             fit, reason = None, str(exc)
-        rows.append(SigmoidRow(variable=variable, fixed=fixed, n_particles=n0, n_conditions=len(members),
-                               fit=fit, reason=reason))
+        rows.append(SigmoidRow(variable=variable, fixed=fixed, n_particles=n0, n_conditions=len(members), fit=fit, reason=reason))
     return rows
 
 
@@ -265,8 +277,9 @@ def censored_sample(t: dict[str, np.ndarray], sel: np.ndarray, n0: int) -> tuple
     return n, clogged, limit
 
 
-def analyse(table: dict[str, np.ndarray], n_boot: int = 500, seed: int = 0, level: float = 0.90,
-            n_particles: int | None = None) -> Analysis:
+def analyse(
+    table: dict[str, np.ndarray], n_boot: int = 500, seed: int = 0, level: float = 0.90, n_particles: int | None = None
+) -> Analysis:
     """Run every analysis of docs/design.md#analysis on a trial table.
 
     Args:
@@ -285,14 +298,18 @@ def analyse(table: dict[str, np.ndarray], n_boot: int = 500, seed: int = 0, leve
     notes = []
     n0_values = sorted({c.n_particles for c in conditions})
     if len(n0_values) > 1:
-        notes.append(f"the trials mix N0 = {', '.join(map(str, n0_values))} particles; "
-                     "conditions and fits are kept apart per N0 (select one with --particles)")
+        notes.append(
+            f"the trials mix N0 = {', '.join(map(str, n0_values))} particles; "
+            "conditions and fits are kept apart per N0 (select one with --particles)"
+        )
     if all(c.clogged == 0 for c in conditions):
         notes.append("no trial clogged: P_clog = 0 everywhere, nothing to fit")
     if len(conditions) == 1:
         c = conditions[0]
-        notes.append(f"only one condition (w/d = {c.w_over_d:g}, g = {c.g:g}, N0 = {c.n_particles}): "
-                     "sigmoid fits need several w/d at one g, or several g at one w/d")
+        notes.append(
+            f"only one condition (w/d = {c.w_over_d:g}, g = {c.g:g}, N0 = {c.n_particles}): "
+            "sigmoid fits need several w/d at one g, or several g at one w/d"
+        )
     sigmoid_w = _sigmoid_rows(conditions, "w_over_d")
     sigmoid_g = _sigmoid_rows(conditions, "ln_g")
     if len(conditions) > 1 and not sigmoid_w and not sigmoid_g:
@@ -315,62 +332,173 @@ def analyse(table: dict[str, np.ndarray], n_boot: int = 500, seed: int = 0, leve
             gompertz.append(GompertzRow(c.w_over_d, c.g, c.n_particles, fit))
         except FitError as exc:
             gompertz.append(GompertzRow(c.w_over_d, c.g, c.n_particles, None, str(exc)))
-    return Analysis(conditions=conditions, sigmoid_w=sigmoid_w, sigmoid_g=sigmoid_g, gompertz=gompertz,
-                    hazard=hazard, n_left_at_clog=n_left, experiments=experimental_softness(reference.load()), notes=notes)
+    return Analysis(
+        conditions=conditions,
+        sigmoid_w=sigmoid_w,
+        sigmoid_g=sigmoid_g,
+        gompertz=gompertz,
+        hazard=hazard,
+        n_left_at_clog=n_left,
+        experiments=experimental_softness(reference.load()),
+        notes=notes,
+    )
 
 
 # -- flat records (one dict per row) shared by the CSV, LaTeX and JSON writers --
 
-CONDITION_FIELDS = ("w_over_d", "g", "n_particles", "delta_over_d", "trials", "clogged", "drained", "timeout",
-                    "p_clog", "p_low", "p_high", "arch_n", "arch_mean", "arch_se")
-SIGMOID_FIELDS = ("variable", "fixed", "n_particles", "delta_over_d", "n_conditions", "a", "a_se", "s", "s_se",
-                  "centre", "centre_se", "deviance", "dof", "deviance_p", "dispersion", "centre_se_quasi", "poor_fit",
-                  "reason")
-GOMPERTZ_FIELDS = ("w_over_d", "g", "n_particles", "trials", "clogged", "censored", "b", "b_low", "b_high",
-                   "h0", "h0_low", "h0_high", "eta", "eta_low", "eta_high", "p_clog_model", "ks_d", "ks_p",
-                   "n_boot", "level", "reason")
+CONDITION_FIELDS = (
+    "w_over_d",
+    "g",
+    "n_particles",
+    "delta_over_d",
+    "trials",
+    "clogged",
+    "drained",
+    "timeout",
+    "p_clog",
+    "p_low",
+    "p_high",
+    "arch_n",
+    "arch_mean",
+    "arch_se",
+)
+SIGMOID_FIELDS = (
+    "variable",
+    "fixed",
+    "n_particles",
+    "delta_over_d",
+    "n_conditions",
+    "a",
+    "a_se",
+    "s",
+    "s_se",
+    "centre",
+    "centre_se",
+    "deviance",
+    "dof",
+    "deviance_p",
+    "dispersion",
+    "centre_se_quasi",
+    "poor_fit",
+    "reason",
+)
+GOMPERTZ_FIELDS = (
+    "w_over_d",
+    "g",
+    "n_particles",
+    "trials",
+    "clogged",
+    "censored",
+    "b",
+    "b_low",
+    "b_high",
+    "h0",
+    "h0_low",
+    "h0_high",
+    "eta",
+    "eta_low",
+    "eta_high",
+    "p_clog_model",
+    "ks_d",
+    "ks_p",
+    "n_boot",
+    "level",
+    "reason",
+)
 SOFTNESS_FIELDS = ("g", "delta_over_d", "delta_over_d_wall")
-HAZARD_FIELDS = ("w_over_d", "g", "n_particles", "n_left_start", "n_left_end", "at_risk", "clogs",
-                 "probability", "low", "high", "gompertz")
+HAZARD_FIELDS = (
+    "w_over_d",
+    "g",
+    "n_particles",
+    "n_left_start",
+    "n_left_end",
+    "at_risk",
+    "clogs",
+    "probability",
+    "low",
+    "high",
+    "gompertz",
+)
 EXPERIMENT_FIELDS = ("particle", "theta_deg", "d_mm", "E_star_kPa", "density_kg_m3", "delta_over_d")
+
+
+def _sigmoid_record(r: SigmoidRow) -> dict:
+    """One sigmoid fit as a flat record."""
+    f = r.fit
+    return {
+        "variable": r.variable,
+        "fixed": r.fixed,
+        "n_particles": r.n_particles,
+        # softness of the fixed g, or, for fits in ln g, at the centre g
+        "delta_over_d": float(simulation_delta_over_d(r.fixed if r.variable == "w_over_d" else r.centre)),
+        "n_conditions": r.n_conditions,
+        "a": f.a if f else math.nan,
+        "a_se": f.a_se if f else math.nan,
+        "s": f.s if f else math.nan,
+        "s_se": f.s_se if f else math.nan,
+        "centre": r.centre,
+        "centre_se": r.centre_se,
+        "deviance": f.deviance if f else math.nan,
+        "dof": f.dof if f else 0,
+        "deviance_p": f.deviance_p if f else math.nan,
+        "dispersion": f.dispersion if f else math.nan,
+        "centre_se_quasi": r.centre_se_quasi,
+        "poor_fit": bool(f.poor) if f else False,
+        "reason": r.reason,
+    }
+
+
+def _gompertz_record(analysis: Analysis, r: GompertzRow) -> dict:
+    """One Gompertz fit as a flat record, with its condition's trial counts."""
+    f = r.fit
+    cond = next(c for c in analysis.conditions if c.key == (r.w_over_d, r.g, r.n_particles))
+    row = {
+        "w_over_d": r.w_over_d,
+        "g": r.g,
+        "n_particles": r.n_particles,
+        "trials": cond.trials,
+        "clogged": cond.clogged,
+        "censored": cond.trials - cond.clogged,
+        "reason": r.reason,
+    }
+    if f:
+        row.update(
+            b=f.b,
+            b_low=f.b_ci[0],
+            b_high=f.b_ci[1],
+            h0=f.h0,
+            h0_low=f.h0_ci[0],
+            h0_high=f.h0_ci[1],
+            eta=f.eta,
+            eta_low=f.eta_ci[0],
+            eta_high=f.eta_ci[1],
+            p_clog_model=f.p_clog,
+            ks_d=f.ks_d,
+            ks_p=f.ks_p,
+            n_boot=f.n_boot,
+            level=f.level,
+        )
+    else:
+        row.update({k: math.nan for k in GOMPERTZ_FIELDS if k not in row})
+        row["n_boot"] = 0
+    return row
 
 
 def records(analysis: Analysis) -> dict[str, list[dict]]:
     """The analysis as tables of flat records: {table name: [row dict, ...]}."""
-    conds = [{**{k: getattr(c, k) for k in CONDITION_FIELDS if k != "delta_over_d"},
-              "delta_over_d": float(simulation_delta_over_d(c.g))} for c in analysis.conditions]
-    sig = []
-    for r in analysis.sigmoid_w + analysis.sigmoid_g:
-        f = r.fit
-        sig.append({
-            "variable": r.variable, "fixed": r.fixed, "n_particles": r.n_particles,
-            # softness of the fixed g, or, for fits in ln g, at the centre g
-            "delta_over_d": float(simulation_delta_over_d(r.fixed if r.variable == "w_over_d" else r.centre)),
-            "n_conditions": r.n_conditions,
-            "a": f.a if f else math.nan, "a_se": f.a_se if f else math.nan,
-            "s": f.s if f else math.nan, "s_se": f.s_se if f else math.nan,
-            "centre": r.centre, "centre_se": r.centre_se,
-            "deviance": f.deviance if f else math.nan, "dof": f.dof if f else 0,
-            "deviance_p": f.deviance_p if f else math.nan, "dispersion": f.dispersion if f else math.nan,
-            "centre_se_quasi": r.centre_se_quasi, "poor_fit": bool(f.poor) if f else False, "reason": r.reason,
-        })
-    gom = []
-    for r in analysis.gompertz:
-        f = r.fit
-        cond = next(c for c in analysis.conditions if c.key == (r.w_over_d, r.g, r.n_particles))
-        row = {"w_over_d": r.w_over_d, "g": r.g, "n_particles": r.n_particles, "trials": cond.trials,
-               "clogged": cond.clogged, "censored": cond.trials - cond.clogged, "reason": r.reason}
-        if f:
-            row.update(b=f.b, b_low=f.b_ci[0], b_high=f.b_ci[1], h0=f.h0, h0_low=f.h0_ci[0], h0_high=f.h0_ci[1],
-                       eta=f.eta, eta_low=f.eta_ci[0], eta_high=f.eta_ci[1], p_clog_model=f.p_clog,
-                       ks_d=f.ks_d, ks_p=f.ks_p, n_boot=f.n_boot, level=f.level)
-        else:
-            row.update({k: math.nan for k in GOMPERTZ_FIELDS if k not in row})
-            row["n_boot"] = 0
-        gom.append(row)
+    conds = [
+        {
+            **{k: getattr(c, k) for k in CONDITION_FIELDS if k != "delta_over_d"},
+            "delta_over_d": float(simulation_delta_over_d(c.g)),
+        }
+        for c in analysis.conditions
+    ]
+    sig = [_sigmoid_record(r) for r in analysis.sigmoid_w + analysis.sigmoid_g]
+    gom = [_gompertz_record(analysis, r) for r in analysis.gompertz]
     gs = sorted({c.g for c in analysis.conditions})
-    soft = [{"g": g, "delta_over_d": float(simulation_delta_over_d(g)), "delta_over_d_wall": float(wall_delta_over_d(g))}
-            for g in gs]
+    soft = [
+        {"g": g, "delta_over_d": float(simulation_delta_over_d(g)), "delta_over_d_wall": float(wall_delta_over_d(g))} for g in gs
+    ]
     haz = []
     for (w, g, n0), bins in analysis.hazard.items():
         fit = analysis.gompertz_of((w, g, n0))
@@ -378,12 +506,17 @@ def records(analysis: Analysis) -> dict[str, list[dict]]:
             pred = float(fit.clog_probability_next(h.n_left_start, HAZARD_WIDTH)) if fit else math.nan
             haz.append({"w_over_d": w, "g": g, "n_particles": n0, **asdict(h), "gompertz": pred})
     exp = [asdict(e) for e in analysis.experiments]
-    return {"conditions": conds, "sigmoid": sig, "gompertz": gom, "softness": soft, "hazard": haz,
-            "softness_experiments": exp}
+    return {"conditions": conds, "sigmoid": sig, "gompertz": gom, "softness": soft, "hazard": haz, "softness_experiments": exp}
 
 
-TABLE_FIELDS = {"conditions": CONDITION_FIELDS, "sigmoid": SIGMOID_FIELDS, "gompertz": GOMPERTZ_FIELDS,
-                "softness": SOFTNESS_FIELDS, "hazard": HAZARD_FIELDS, "softness_experiments": EXPERIMENT_FIELDS}
+TABLE_FIELDS = {
+    "conditions": CONDITION_FIELDS,
+    "sigmoid": SIGMOID_FIELDS,
+    "gompertz": GOMPERTZ_FIELDS,
+    "softness": SOFTNESS_FIELDS,
+    "hazard": HAZARD_FIELDS,
+    "softness_experiments": EXPERIMENT_FIELDS,
+}
 
 
 def _json_value(v):
@@ -395,16 +528,17 @@ def _json_value(v):
 
 def to_json(analysis: Analysis) -> str:
     """JSON text: the tables of `records` plus notes and conventions."""
-    data = {name: [{k: _json_value(row[k]) for k in TABLE_FIELDS[name]} for row in rows]
-            for name, rows in records(analysis).items()}
+    data = {
+        name: [{k: _json_value(row[k]) for k in TABLE_FIELDS[name]} for row in rows] for name, rows in records(analysis).items()
+    }
     data["notes"] = analysis.notes
     data["conventions"] = {
         "p_clog": "clogged / (clogged + drained), Wilson 95% interval; timeouts excluded",
         "sigmoid": "P = 1/(1 + exp((x - a)/s)), binomial maximum likelihood, standard errors by the delta method; "
-                   "x = w/d at fixed g (centre = a), or x = ln g at fixed w/d (centre = exp(a))",
+        "x = w/d at fixed g (centre = a), or x = ln g at fixed w/d (centre = exp(a))",
         "delta_over_d": "simulation 2 g/F0 (paper's convention); delta_over_d_wall = g/(2 F0), the literal wall balance",
         "gompertz": "n = N0 - N; drained trials censored at N0, timeouts at their n_out; h0 = eta b exp(N0 b); "
-                    "profile-likelihood intervals at 'level'",
+        "profile-likelihood intervals at 'level'",
         "ks": "D = sup |Kaplan-Meier CDF - Gompertz CDF| on [0, max n]; p from a parametric bootstrap",
         "hazard": f"clog probability in the next {HAZARD_WIDTH} particles out given none so far, life table",
         "null": "not computed, or an interval end the likelihood leaves open",
@@ -426,10 +560,22 @@ def _latex_cell(v) -> str:
 
 
 _LATEX_HEADERS = {
-    "w_over_d": "$w/d$", "g": "$g/F_0$", "n_particles": "$N_0$", "delta_over_d": r"$\delta/d$",
-    "delta_over_d_wall": r"$\delta_\mathrm{wall}/d$", "p_clog": r"$P_\mathrm{clog}$", "p_low": "low",
-    "p_high": "high", "arch_mean": r"$\langle$arch$\rangle$", "arch_se": r"$\pm$", "a_se": r"$\sigma_a$",
-    "s_se": r"$\sigma_s$", "h0": "$h_0$", "eta": r"$\eta$", "ks_d": "$D$", "ks_p": "$p_\\mathrm{KS}$",
+    "w_over_d": "$w/d$",
+    "g": "$g/F_0$",
+    "n_particles": "$N_0$",
+    "delta_over_d": r"$\delta/d$",
+    "delta_over_d_wall": r"$\delta_\mathrm{wall}/d$",
+    "p_clog": r"$P_\mathrm{clog}$",
+    "p_low": "low",
+    "p_high": "high",
+    "arch_mean": r"$\langle$arch$\rangle$",
+    "arch_se": r"$\pm$",
+    "a_se": r"$\sigma_a$",
+    "s_se": r"$\sigma_s$",
+    "h0": "$h_0$",
+    "eta": r"$\eta$",
+    "ks_d": "$D$",
+    "ks_p": "$p_\\mathrm{KS}$",
 }
 
 
@@ -452,8 +598,12 @@ def write_outputs(analysis: Analysis, out_dir: str | Path) -> list[Path]:
             writer.writerows([[row[k] for k in names] for row in rows])
         written.append(path)
         path = out / f"{name}.tex"
-        lines = [r"\begin{tabular}{" + "r" * len(names) + "}", r"\toprule",
-                 " & ".join(_LATEX_HEADERS.get(k, _latex_cell(k)) for k in names) + r" \\", r"\midrule"]
+        lines = [
+            r"\begin{tabular}{" + "r" * len(names) + "}",
+            r"\toprule",
+            " & ".join(_LATEX_HEADERS.get(k, _latex_cell(k)) for k in names) + r" \\",
+            r"\midrule",
+        ]
         lines += [" & ".join(_latex_cell(row[k]) for k in names) + r" \\" for row in rows]
         lines += [r"\bottomrule", r"\end{tabular}", ""]
         path.write_text("\n".join(lines))

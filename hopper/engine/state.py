@@ -146,7 +146,9 @@ class BatchState:
         T, const, zeros = self.T, self._const, self._zeros
         g = np.array([t.g for t in trials])
         self.trial_g = const(g.astype(self._np_scalar), self._scalar)
-        self.trial_exit_half = const(np.array([t.w_over_d for t in trials], dtype=self._np_scalar), self._scalar)  # w/2 = w/d (d = 2)
+        self.trial_exit_half = const(
+            np.array([t.w_over_d for t in trials], dtype=self._np_scalar), self._scalar
+        )  # w/2 = w/d (d = 2)
         self.trial_status = const(np.full(T, Status.FLOWING if opened else Status.SETTLING, np.int32), wp.int32)
         self.trial_running = const(np.ones(T, np.int32), wp.int32)
         self.trial_floor = const(np.full(T, 0 if opened else 1, np.int32), wp.int32)

@@ -143,7 +143,9 @@ def run_condition(
         run_prov = {"command_line": command_line, **scheme.provenance(), "executor": executor}
         make = TaskMaker(0, config.to_json(), device, str(folder), run_prov, owner=claims.run_id, save_every=save_every)
         size = batch or default_batch(device, trials, config.scene.n_particles)
-        checkpoints = (lambda: {}) if save_every is not None else (lambda: leftovers.checkpoints(claims.live_runs() | {claims.run_id}))
+        checkpoints = (
+            (lambda: {}) if save_every is not None else (lambda: leftovers.checkpoints(claims.live_runs() | {claims.run_id}))
+        )
         if on_start is not None:
             on_start()
         drive([target], claimed_tasks(make, claims, size, checkpoints), summary, executor=executor, workers=workers,

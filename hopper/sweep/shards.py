@@ -48,7 +48,6 @@ RUN_LOCK = "sweep.lock"
 """Held by every run on the archive: exclusively by a sweep, shared by a sim."""
 
 
-
 def shard_folder(archive: Path, shard_root: str | os.PathLike | None = None) -> Path:
     """Where the shards of an archive live: ARCHIVE.shards beside it, or under shard_root."""
     root = Path(shard_root) if shard_root is not None else Path(archive).parent

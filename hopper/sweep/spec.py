@@ -342,7 +342,9 @@ def spec_from_toml(path: str | os.PathLike) -> dict[str, Any]:
         for name, value in table.items():
             key = f"{section}.{name}"
             if key in GRID_FIELDS:
-                raise SweepError(f"{where}: set {GRID_FIELDS[key]} at the top level of the file (it is the archive grid), not in [{section}]")
+                raise SweepError(
+                    f"{where}: set {GRID_FIELDS[key]} at the top level of the file (it is the archive grid), not in [{section}]"
+                )
             if key not in FIELD_KINDS:
                 known = ", ".join(k.split(".", 1)[1] for k in FIELD_KINDS if k.startswith(section + ".") and k not in GRID_FIELDS)
                 raise SweepError(f"{where}: unknown field {name!r} in [{section}]; known: {known}")

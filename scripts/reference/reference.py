@@ -54,7 +54,9 @@ def find_gdl() -> str:
     """Path of the GDL executable ($GDL or `gdl` on PATH), or a one-line error."""
     exe = os.environ.get("GDL") or shutil.which("gdl")
     if not exe or not Path(exe).exists():
-        raise ReferenceError("GNU Data Language (gdl) not found: install it (apt-get install gnudatalanguage) or set GDL=/path/to/gdl")
+        raise ReferenceError(
+            "GNU Data Language (gdl) not found: install it (apt-get install gnudatalanguage) or set GDL=/path/to/gdl"
+        )
     return exe
 
 
@@ -92,7 +94,9 @@ def run_gdl(gdl: str, code: Path, statement: str, log: Path, timeout: float | No
     """Run one GDL statement with this folder and the reference code on !PATH."""
     env = dict(os.environ, GDL_PATH=f"{HERE}:{code}", OMP_NUM_THREADS=os.environ.get("OMP_NUM_THREADS", "1"))
     with open(log, "w") as out:
-        proc = subprocess.run([gdl, "-quiet", "-e", statement], stdout=out, stderr=subprocess.STDOUT, env=env, timeout=timeout, check=False)
+        proc = subprocess.run(
+            [gdl, "-quiet", "-e", statement], stdout=out, stderr=subprocess.STDOUT, env=env, timeout=timeout, check=False
+        )
     text = log.read_text(errors="replace")
     if proc.returncode != 0 or re.search(r"^% (?!Compiled module|HOPPERBUB16: (opening exit now|should update))", text, re.M):
         first = next((line for line in text.splitlines() if line.startswith("% ") and "Compiled module" not in line), "")
@@ -321,8 +325,16 @@ TRAJECTORY_STEPS = (1, 10, 100, 1000)
 
 
 def write_trajectory_file(
-    out: Path, positions: np.ndarray, radii: np.ndarray, velocities: np.ndarray | None, *, settling: bool, nsteps: int,
-    steps: Sequence[int] = TRAJECTORY_STEPS, code: str | os.PathLike | None = None, **scene,
+    out: Path,
+    positions: np.ndarray,
+    radii: np.ndarray,
+    velocities: np.ndarray | None,
+    *,
+    settling: bool,
+    nsteps: int,
+    steps: Sequence[int] = TRAJECTORY_STEPS,
+    code: str | os.PathLike | None = None,
+    **scene,
 ) -> Trajectory:
     """Run the reference from a state and keep, as data hopper's tests read
     (tests/test_reference.py), the start state, the scene and the positions at
