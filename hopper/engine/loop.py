@@ -88,7 +88,7 @@ class ChunkLoop:
                 running = sim.state.trial_running.numpy()
                 if on_finished is not None:
                     self._report_ended(sim, running, on_finished)
-                if not running.any() or (max_steps is not None and done_steps >= max_steps):
+                if not (running.any() or sim.waiting) or (max_steps is not None and done_steps >= max_steps):
                     break
                 if self._compaction_due(sim, running):
                     sim.compact()
@@ -119,8 +119,12 @@ class ChunkLoop:
 
     @staticmethod
     def _compaction_due(sim: "Simulation", running: np.ndarray) -> bool:
-        """Whether the batch should shrink to its running trials (Tuning.compact_fraction)."""
+        """Whether the batch should shrink to its running trials (Tuning.compact_fraction),
+        or, while trials wait, start them in the freed slots: once compact_min_trials
+        slots are free, or all the waiting trials or every slot could start."""
         n_running, T = int(running.sum()), sim.state.T
+        if sim.waiting:
+            return sim.slots - n_running >= max(1, min(sim.tuning.compact_min_trials, sim.waiting, sim.slots))
         return (sim.frames.save_every is None and n_running <= sim.tuning.compact_fraction * T
                 and T - n_running >= sim.tuning.compact_min_trials)  # fmt: skip
 

@@ -88,20 +88,25 @@ def checkpoint(state: BatchState, specs: Sequence[TrialSpec], radii: np.ndarray,
     return out
 
 
+def check_rows(saved: dict[str, np.ndarray], rows: Sequence[int], specs: Sequence[TrialSpec], radii: np.ndarray) -> None:
+    """Raise ConfigError unless row rows[j] of a :func:`checkpoint` is of trial
+    specs[j] with radii[j] as filled (condition, seed, radii)."""
+    for r, spec, filled in zip(rows, specs, radii):
+        same = (float(saved["w_over_d"][r]), float(saved["g"][r]), int(saved["seed"][r])) == (spec.w_over_d, spec.g, spec.seed)
+        if not same or not np.array_equal(saved["radius"][r], filled):
+            raise ConfigError(
+                f"checkpoint row {r} is not trial (w/d {spec.w_over_d:g}, g {spec.g:g}, seed {spec.seed}) "
+                "of this configuration (another seed, or a fill made by another version)"
+            )
+
+
 def resume(state: BatchState, saved: dict[str, np.ndarray], rows: Sequence[int], slots: Sequence[int],
            specs: Sequence[TrialSpec], radii: np.ndarray) -> None:  # fmt: skip
     """Put rows `rows` of a :func:`checkpoint` into slots `slots` of `state`.
     specs, radii: the trial of each slot and its radii as filled (T, N).  Raises
     ConfigError if a row is not of the slot's trial (condition, seed, radii)."""
     rows, slots = np.asarray(rows, dtype=np.intp), np.asarray(slots, dtype=np.intp)
-    for r, k in zip(rows, slots):
-        spec = specs[k]
-        same = (float(saved["w_over_d"][r]), float(saved["g"][r]), int(saved["seed"][r])) == (spec.w_over_d, spec.g, spec.seed)
-        if not same or not np.array_equal(saved["radius"][r], radii[k]):
-            raise ConfigError(
-                f"checkpoint row {r} is not trial (w/d {spec.w_over_d:g}, g {spec.g:g}, seed {spec.seed}) "
-                "of this configuration (another seed, or a fill made by another version)"
-            )
+    check_rows(saved, rows, [specs[k] for k in slots], radii[slots])
     for name in BatchState.EVOLVING:
         target = getattr(state, name)
         values = target.numpy()

@@ -12,7 +12,7 @@ import warp as wp
 from hopper.config import ConfigError, SimConfig, validate
 from hopper.engine.loop import ChunkLoop, StepGraph
 from hopper.engine.neighbors import NeighborList
-from hopper.engine.recorders import FrameRecorder, checkpoint, resume
+from hopper.engine.recorders import FrameRecorder, check_rows, checkpoint, resume
 from hopper.engine.results import results_at_slots
 from hopper.engine.state import BatchState, TrialSpec
 from hopper.engine.steppers import CGBuffers, ExactRK, LaggedRK, StageBuffers, StepContext, StepEndBuffers, make_stepper
@@ -102,6 +102,27 @@ def initial_particles(config: SimConfig, trials: Sequence[TrialSpec], initial: t
     return np.concatenate(pos), np.stack(rad), velocities
 
 
+class FreshTrials:
+    """The start of every trial of a batch (:func:`initial_particles`), for the
+    trials that take a slot after the batch began."""
+
+    def __init__(self, positions: np.ndarray, velocities: np.ndarray | None, n: int):
+        self._x = positions.reshape(-1, n, 2)
+        self._v = None if velocities is None else velocities.reshape(-1, n, 2)
+        self._n = n
+
+    def positions(self, trials: np.ndarray) -> np.ndarray:
+        """(len(trials) N, 2) float64 [<R>]."""
+        return self._x[trials].reshape(-1, 2)
+
+    def velocities(self, resumed: np.ndarray, trials: np.ndarray) -> np.ndarray | None:
+        """Zero for the `resumed` slots (their checkpoint sets them), then the given
+        start velocities of `trials`; None (all zero) without any."""
+        if self._v is None:
+            return None
+        return np.concatenate([np.zeros((len(resumed) * self._n, 2)), self._v[trials].reshape(-1, 2)])
+
+
 class Simulation:
     """Runs a batch of trials of one configuration to their ends.
 
@@ -114,6 +135,11 @@ class Simulation:
             state).  Velocities seed the lagged solver's first stage (zero without them).
         save_every: keep the positions every this many steps (for movies).
         opened: start with the exit open (the flowing phase, no floor, no settling).
+        slots: trials the state holds at once (default: all).  With fewer slots
+            than trials the first `slots` trials start and the others wait, in
+            order; as trials end, the next ones start in the freed slots
+            (:meth:`compact`), each from its own start as if in a batch of its own,
+            so every trial ends bit for bit as in any batch.  Not with save_every.
     """
 
     def __init__(
@@ -124,9 +150,15 @@ class Simulation:
         initial: tuple[np.ndarray, ...] | None = None,
         save_every: int | None = None,
         opened: bool = False,
+        slots: int | None = None,
     ):
         if not trials:
             raise ConfigError("a batch needs at least one trial")
+        if slots is not None and (isinstance(slots, bool) or not isinstance(slots, (int, np.integer)) or slots < 1):
+            raise ConfigError(f"slots must be a positive number of trials held at once, got {slots!r}")
+        self.slots = len(trials) if slots is None else min(int(slots), len(trials))
+        if save_every is not None and self.slots < len(trials):
+            raise ConfigError("frames (save_every) need every trial in the batch from its start: slots below the trials")
         for t in trials:
             validate(config.with_condition(w_over_d=t.w_over_d, g=t.g))
         self.config = config
@@ -143,16 +175,34 @@ class Simulation:
         self.model = build_model(config, self.scalar)
         self.listed_pairs = self.model.pair_list == PAIRS_LISTED
         self.cutoff = config.physics.coupling_range * 2.0 * float(self.initial_radii.max()) + config.numerics.skin
+        self.opened = opened or config.protocol.start_opened
+        self.origin = np.arange(self.slots)  # the trial in each slot of the state (compact())
+        self._fill = FreshTrials(positions, velocities, config.scene.n_particles)
         with wp.ScopedDevice(self.device):
-            state = BatchState(self.scalar, self.device, positions, self.initial_radii.reshape(-1), self.trials, config,
-                               velocities=velocities, opened=opened or config.protocol.start_opened)  # fmt: skip
-            self._bind(state)
+            self._bind(self._new_state(np.arange(0), self.origin))
         self.wall_time = 0.0
         self.frames = FrameRecorder(save_every, len(self.trials))
         self.reported = np.zeros(len(self.trials), dtype=bool)  # handed to on_finished, by trial
-        self.origin = np.arange(len(self.trials))  # the trial in each slot of the state (compact())
+        self.started = self.slots  # trials [0, started) have had a slot; the rest wait, in order
+        self.refills = 0  # times compact() started waiting trials in freed slots
         self._kept: dict[int, TrialResult] = {}  # results of trials compacted away, by trial
+        self._held: dict[int, tuple[dict[str, np.ndarray], int]] = {}  # checkpoint rows of waiting trials
         self.loop = ChunkLoop()
+
+    @property
+    def waiting(self) -> int:
+        """Trials that have not had a slot yet."""
+        return len(self.trials) - self.started
+
+    def _new_state(self, resumed: np.ndarray, fresh: np.ndarray, saved: dict | None = None) -> BatchState:
+        """A state of the trials `resumed` (rows of the checkpoint `saved`, put in by
+        the caller) followed by the trials `fresh` at their start."""
+        trials = np.concatenate([resumed, fresh]).astype(np.intp)
+        positions = self._fill.positions(fresh) if saved is None else np.concatenate(
+            [saved["x"].reshape(-1, 2).astype(np.float64), self._fill.positions(fresh)])  # fmt: skip
+        velocities = self._fill.velocities(resumed, fresh)
+        return BatchState(self.scalar, self.device, positions.reshape(-1, 2), self.initial_radii[trials].reshape(-1),
+                          [self.trials[k] for k in trials], self.config, velocities=velocities, opened=self.opened)  # fmt: skip
 
     def _bind(self, state: BatchState) -> None:
         """Lists, work arrays, stepper and step graph for `state`."""
@@ -224,24 +274,47 @@ class Simulation:
         ConfigError if a row is not of the slot's trial (condition, seed, radii)."""
         resume(self.state, saved, rows, slots, self._slot_specs(), self.initial_radii[self.origin])
 
+    def continue_trials(self, saved: dict[str, np.ndarray], rows: Sequence[int], trials: Sequence[int]) -> None:
+        """Continue trials `trials` (indices into `trials`) from rows `rows` of a
+        :meth:`checkpoint` (before :meth:`run`): those in a slot now at once, the
+        waiting ones when they get their slots.  Raises ConfigError as
+        :meth:`resume_trials`."""
+        slot_of = {int(k): s for s, k in enumerate(self.origin)}
+        now = [(int(r), slot_of[int(k)]) for r, k in zip(rows, trials) if int(k) in slot_of]
+        if now:
+            self.resume_trials(saved, [r for r, _ in now], [s for _, s in now])
+        later = [(int(r), int(k)) for r, k in zip(rows, trials) if int(k) not in slot_of]
+        check_rows(saved, [r for r, _ in later], [self.trials[k] for _, k in later],
+                   self.initial_radii[[k for _, k in later]])  # fmt: skip
+        for r, k in later:
+            self._held[k] = (saved, r)
+
     def compact(self) -> None:
         """Drop the ended trials from the state: keep their results, move the
         running ones into a batch of their own (checkpoint -> resume_trials, so
-        they go on bit for bit), and start the next chunk from fresh lists and a
-        fresh step graph.  Trials keep their indices in results()."""
+        they go on bit for bit), start waiting trials in the freed slots (up to
+        `slots` in all, each as at the start of a batch), and start the next chunk
+        from fresh lists and a fresh step graph.  Trials keep their indices in
+        results()."""
         running = self.state.trial_running.numpy()
         ended = np.flatnonzero(running == 0)
         for k, result in zip(self.origin[ended], results_at_slots(self, ended)):
             self._kept.setdefault(int(k), result)
         saved = self.checkpoint()
-        origin = self.origin[np.flatnonzero(running)]
+        kept = self.origin[np.flatnonzero(running)]
+        fresh = np.arange(self.started, self.started + min(self.waiting, self.slots - len(kept)))
         with wp.ScopedDevice(self.device):
-            state = BatchState(self.scalar, self.device, saved["x"].reshape(-1, 2), self.initial_radii[origin].reshape(-1),
-                               [self.trials[k] for k in origin], self.config)  # fmt: skip
-            self.origin = origin
+            state = self._new_state(kept, fresh, saved)
+            self.origin = np.concatenate([kept, fresh]).astype(np.intp)
             self._bind(state)
-            rows = np.arange(len(origin))
+            rows = np.arange(len(kept))
             self.resume_trials(saved, rows, rows)
+            for s, k in enumerate(fresh, start=len(kept)):
+                if int(k) in self._held:
+                    held, r = self._held.pop(int(k))
+                    self.resume_trials(held, [r], [s])
+        self.started += len(fresh)
+        self.refills += len(fresh) > 0
         self.loop.snapshot = None
 
     # -- results --------------------------------------------------------------------
@@ -250,6 +323,8 @@ class Simulation:
         indices = range(len(self.trials)) if indices is None else [int(k) for k in indices]
         slot_of = {int(k): s for s, k in enumerate(self.origin)}
         live = [k for k in indices if k not in self._kept]
+        if any(k not in slot_of for k in live):
+            raise RuntimeError(f"{sum(k not in slot_of for k in live)} trial(s) have not started (they wait for a slot)")
         computed = dict(zip(live, results_at_slots(self, [slot_of[k] for k in live])))
         return [self._kept[k] if k in self._kept else computed[k] for k in indices]
 
