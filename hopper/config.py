@@ -188,8 +188,18 @@ class Tuning:
     """When no more than this fraction of a batch's trials still run (and at least
     compact_min_trials slots would be freed), the batch is compacted to its running
     trials (Simulation.compact): a launch then spans only them, and the ended
-    trials' slots stop costing threads.  0 turns it off."""
+    trials' slots stop costing threads.  0 turns it off (it never stops refilled
+    slots)."""
     compact_min_trials: int = 8
+    """The slots a compaction must free; while trials wait for a slot
+    (Simulation's `slots`), the fewest free slots that take the next trials."""
+    refill_fraction: float = 0.0625
+    """While trials wait for a slot, the freed slots take the next trials once
+    this fraction of the slots (and at least compact_min_trials) are free, or
+    every waiting trial could start: each refill rebuilds the state through a
+    checkpoint (every running trial to the host and back), so refills are
+    spaced, and a launch a few percent short of full runs about as fast (the
+    throughput plateaus: docs/gpu.md, "Batching")."""
 
 
 TUNING_SECTION = "tuning"
@@ -432,3 +442,5 @@ def _validate_tuning(t: Tuning) -> None:
         raise ConfigError(f"tuning.compact_fraction must lie in [0, 1], got {t.compact_fraction!r}")
     if t.compact_min_trials < 1:
         raise ConfigError(f"tuning.compact_min_trials must be a positive integer, got {t.compact_min_trials!r}")
+    if not (0.0 <= t.refill_fraction <= 1.0):
+        raise ConfigError(f"tuning.refill_fraction must lie in [0, 1], got {t.refill_fraction!r}")

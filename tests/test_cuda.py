@@ -53,3 +53,19 @@ def test_cuda_alternating_sweeps_give_the_same_trials_bit_for_bit():
         assert (a.outcome, a.steps, a.n_exited) == (b.outcome, b.steps, b.n_exited)
         np.testing.assert_array_equal(a.exit_times, b.exit_times)
         np.testing.assert_array_equal(a.final_positions, b.final_positions)
+
+
+def test_cuda_trials_in_refilled_slots_end_as_alone():
+    """Simulation(..., slots=S) on CUDA: trials started in slots that ended trials
+    freed end bit for bit as when run alone."""
+    cfg = config(30, solver="lagged", half_width=8.0)
+    cfg = replace(cfg, tuning=replace(cfg.tuning, compact_min_trials=1))
+    specs = [TrialSpec(w, 0.05, s) for s, w in enumerate([3.0, 0.6, 2.5, 0.7, 3.0, 0.8])]
+    alone = [Simulation(cfg, [spec], "cuda").run()[0] for spec in specs]
+    sim = Simulation(cfg, specs, "cuda", slots=2)
+    refilled = sim.run()
+    assert sim.refills >= 2
+    for a, b in zip(refilled, alone):
+        assert (a.outcome, a.steps, a.n_exited) == (b.outcome, b.steps, b.n_exited)
+        np.testing.assert_array_equal(a.exit_times, b.exit_times)
+        np.testing.assert_array_equal(a.final_positions, b.final_positions)

@@ -10,6 +10,7 @@ future depends on its own state only, and sums run over sorted lists.
 
 from __future__ import annotations
 
+import math
 import time
 from typing import TYPE_CHECKING, Callable
 
@@ -120,13 +121,15 @@ class ChunkLoop:
     @staticmethod
     def _compaction_due(sim: "Simulation", running: np.ndarray) -> bool:
         """Whether the batch should shrink to its running trials (Tuning.compact_fraction),
-        or, while trials wait, start them in the freed slots: once compact_min_trials
-        slots are free, or all the waiting trials or every slot could start."""
-        n_running, T = int(running.sum()), sim.state.T
+        or, while trials wait, start them in the freed slots: once refill_fraction of
+        the slots and compact_min_trials are free, or every waiting trial or every
+        slot could start."""
+        n_running, T, tuning = int(running.sum()), sim.state.T, sim.tuning
         if sim.waiting:
-            return sim.slots - n_running >= max(1, min(sim.tuning.compact_min_trials, sim.waiting, sim.slots))
-        return (sim.frames.save_every is None and n_running <= sim.tuning.compact_fraction * T
-                and T - n_running >= sim.tuning.compact_min_trials)  # fmt: skip
+            enough = max(tuning.compact_min_trials, math.ceil(tuning.refill_fraction * sim.slots))
+            return sim.slots - n_running >= max(1, min(enough, sim.waiting, sim.slots))
+        return (sim.frames.save_every is None and n_running <= tuning.compact_fraction * T
+                and T - n_running >= tuning.compact_min_trials)  # fmt: skip
 
     @staticmethod
     def _chunk_steps(sim: "Simulation", chunk: int, done_steps: int, max_steps: int | None) -> int:
