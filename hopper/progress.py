@@ -50,13 +50,17 @@ class TrialMeter:
         self._settling, self._flowing = SETTLING, FLOWING
         self._last = -math.inf
 
-    def __call__(self, status, remaining) -> None:
-        """status (T,) int32 codes, remaining (T,) int32 particles in the hopper."""
+    def __call__(self, status, remaining, origin=None) -> None:
+        """status (T,) int32 codes, remaining (T,) int32 particles in the hopper, of
+        the batch's state; origin (T,): the trial of each of its slots
+        (Simulation.origin, which compaction and refilled slots change; None:
+        slot k holds trial k)."""
         now = self.clock()
         if now - self._last < self.every:
             return
         self._last = now
-        for key, code, left in zip(self.keys, status.tolist(), remaining.tolist()):
+        keys = self.keys if origin is None else [self.keys[k] for k in origin]
+        for key, code, left in zip(keys, status.tolist(), remaining.tolist()):
             if code in (self._settling, self._flowing):
                 self.sink(key, self.n_particles - int(left), self.n_particles, code == self._settling)
 

@@ -23,6 +23,11 @@ def test_trial_meter_reports_running_trials_at_most_every_interval():
     now[0] = 0.6
     meter(np.array([FLOWING, CLOGGED], np.int32), np.array([47, 30], np.int32))  # an ended trial: not reported
     assert seen == [((1.5, 0.01, 0), 0, 50, True), ((1.5, 0.01, 1), 9, 50, False), ((1.5, 0.01, 0), 3, 50, False)]
+    now[0] = 1.2
+    meter(np.array([FLOWING], np.int32), np.array([45], np.int32), origin=np.array([0]))  # a compacted state
+    now[0] = 1.8
+    meter(np.array([SETTLING, FLOWING], np.int32), np.array([50, 44], np.int32), origin=np.array([1, 0]))  # refilled
+    assert seen[3:] == [((1.5, 0.01, 0), 5, 50, False), ((1.5, 0.01, 1), 0, 50, True), ((1.5, 0.01, 0), 6, 50, False)]
 
 
 def test_trial_bar_counts_particles_out_in_its_progress_and_time_left():
