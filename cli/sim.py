@@ -124,7 +124,10 @@ def sim(
     clog_test: Optional[str] = typer.Option(None, "--clog-test", help=CLOG_TEST_HELP),
     workers: int = typer.Option(0, "--workers", help="CPU worker processes [0: one per core]."),
     batch: Optional[int] = typer.Option(
-        None, "--batch", help="Trials per task [cpu: 1; cuda: all, up to 4096 trials and 4e6 particles per launch]."
+        None,
+        "--batch",
+        help="Trials per task on the CPU [1]; on CUDA trials per launch at once [up to 4096 trials and 4e6 "
+        "particles], the slots of ended trials taking the next ones.",
     ),
     initial: Optional[Path] = typer.Option(
         None,

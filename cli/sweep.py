@@ -167,7 +167,7 @@ def sweep(
     batch: Optional[int] = typer.Option(
         None,
         "--batch",
-        help="Trials per task (cpu: 1; cuda: every missing trial of the archive, conditions mixed, up to 4096 trials or 4e6 particles per launch; auto: 64).",
+        help="Trials per task (cpu: 1; auto: 64); on CUDA trials per launch at once (default: up to 4096 trials or 4e6 particles); run inline, a CUDA launch holds every missing trial of the archive, the slots of ended trials taking the next ones.",
     ),
     executor: str = typer.Option(
         "auto",

@@ -148,7 +148,8 @@ def check_feasible(
         trials: trials per condition.
         device: 'cpu', 'cuda', 'cuda:k' or 'auto' (estimated as the CPU).
         workers: CPU worker processes running trials at once.
-        batch: trials per launch (default: 1 on the CPU, all up to 4096 on CUDA).
+        batch: trials per launch (default: 1 on the CPU; on CUDA all, at most
+            hopper.sweep.plan.launch_slots at once).
 
     Raises ConfigError (one line) when, at some condition:
       - a free particle falls farther in one step than the engine's blow-up test
@@ -167,7 +168,9 @@ def check_feasible(
     total_trials = trials * len(conditions)
     n_workers = min(max(1, workers), total_trials)
     if cuda:
-        at_once = min(batch or 4096, total_trials)
+        from hopper.sweep.plan import launch_slots
+
+        at_once = min(batch or launch_slots(config.scene.n_particles), total_trials)
     else:
         at_once = n_workers * min(batch or 1, -(-total_trials // n_workers))
     _check_first_step(config, conditions)

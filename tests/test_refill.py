@@ -94,3 +94,54 @@ def test_frames_refuse_slots_below_the_trials_and_waiting_trials_have_no_result(
     with pytest.raises(RuntimeError, match="4 trial"):
         sim.results()
     assert np.array_equal(sim.origin, [0, 1])
+
+
+# -- the sweep worker ---------------------------------------------------------------
+
+
+def test_an_inline_cuda_task_holds_every_missing_trial_in_a_launch_of_at_most_the_slots():
+    from hopper.sweep import Task
+    from hopper.sweep.plan import launch_slots, task_size, task_slots
+    from hopper.sweep.worker import _slots
+
+    assert launch_slots(800) == 4096 and launch_slots(2000) == 2000
+    # one process: one task, its launch refilled; several GPU workers: a launch's worth each
+    assert task_size("cuda", 9000, 800, None) == 9000 and task_slots("cuda", None) is None
+    assert task_size("cuda:1", 1500, 800, 1024) == 1500 and task_slots("cuda:1", 1024) == 1024
+    assert task_size("cuda", 9000, 800, None, "dask") == 4096 and task_size("cuda", 9000, 800, 1024, "dask") == 1024
+    assert task_size("cuda", 9000, 800, None, frames=True) == 4096  # frames: every trial of a launch from its start
+    assert task_size("cpu", 1500, 800, 3) == 3 and task_slots("cpu", 3) is None and task_size("cpu", 9, 800, None) == 1
+    task = Task(0, "{}", (), "cuda", "", {}, slots=1024)
+    assert _slots(task, "cuda", 800, 1500) == 1024 and _slots(task, "cpu", 800, 1500) is None
+    assert _slots(Task(0, "{}", (), "cuda", "", {}), "cuda", 800, 9000) == 4096
+    assert _slots(Task(0, "{}", (), "cuda", "", {}, save_every=10, slots=2), "cuda", 800, 9) is None
+
+
+def test_a_worker_launch_in_refilled_slots_archives_the_trials_of_one_launch(tmp_path, monkeypatch):
+    """A task's trials in one launch of 2 slots (as a CUDA worker's task of more
+    trials than launch_slots) archive the same bits as a sweep of one trial per
+    launch, longest (smallest g) first."""
+    import hopper.engine as engine
+    import hopper.sweep.worker as worker
+    from test_sweep import by_key, tiny_spec
+
+    from hopper.sweep import run_sweep
+
+    spec = dict(trials=2, w=(0.6, 2.0), g=(0.1, 0.2))
+    reference = tmp_path / "ref.h5"
+    run_sweep(tiny_spec(reference, **spec))
+    original, seen = engine.Simulation.__init__, []
+
+    def recording(self, config, trials, *args, **kwargs):
+        original(self, config, trials, *args, **kwargs)
+        seen.append(self)
+
+    monkeypatch.setattr(engine.Simulation, "__init__", recording)
+    monkeypatch.setattr(worker, "_launches", lambda device, specs: [specs])
+    monkeypatch.setattr(worker, "_slots", lambda task, device, n, n_trials: 2)
+    out = tmp_path / "refilled.h5"
+    assert run_sweep(tiny_spec(out, **spec), batch=8).campaigns[0].complete
+    (sim,) = seen
+    assert sim.slots == 2 and sim.refills >= 1 and sim.waiting == 0
+    assert [t.g for t in sim.trials] == [0.1] * 4 + [0.2] * 4
+    assert by_key(out) == by_key(reference)

@@ -45,8 +45,9 @@ continuing checkpointed ones bit for bit.  Deduplication at the merge makes a
 trial that was run twice (a Dask retry, an orphaned worker) harmless.
 
 Execution.  Tasks are batches of (w/d, g, seed) trials of one archive
-(:func:`~hopper.sweep.plan.default_batch`: one trial on the CPU, a launch's worth
-on CUDA), run inline, on worker processes or on Dask
+(:func:`~hopper.sweep.plan.default_batch`: one trial on the CPU; on CUDA every
+missing trial, in a launch of :func:`~hopper.sweep.plan.launch_slots` trials whose
+freed slots take the next ones), run inline, on worker processes or on Dask
 (:mod:`~hopper.sweep.executors`).
 """
 
@@ -57,7 +58,7 @@ from hopper.sweep.spec import (
 )  # fmt: skip
 from hopper.sweep.worker import SHARD_FLUSH_SECONDS, Task, TaskReport, TrialSummary, run_task
 from hopper.sweep.plan import (
-    CUDA_PARTICLES_PER_LAUNCH, CampaignOutcome, CampaignPlan, default_batch, plan_campaigns, survey,
+    CUDA_PARTICLES_PER_LAUNCH, CampaignOutcome, CampaignPlan, default_batch, launch_slots, plan_campaigns, survey,
 )  # fmt: skip
 from hopper.sweep.shards import (
     CHECKPOINT_SECONDS, CHECKPOINT_SUFFIX, MergeStats, checkpoint_keys, list_checkpoints, list_shards, merge_shards,
@@ -72,8 +73,8 @@ __all__ = [
     "FIELD_KINDS", "GRID_FIELDS", "MAX_AXIS_VALUES", "MAX_CAMPAIGN_SEED", "MAX_PLANNED", "MAX_TRIALS", "SECTIONS",
     "SEED_DERIVATION", "SHARD_FLUSH_SECONDS", "TOP_LEVEL_KEYS", "CampaignOutcome", "CampaignPlan", "FieldKind",
     "MergeStats", "SweepError", "SweepSpec", "SweepSummary", "Task", "TaskReport", "TrialSummary", "build_spec",
-    "check_outputs", "checkpoint_keys", "condition_base_seed", "condition_seeds", "default_batch", "list_checkpoints",
-    "list_shards", "merge_shards", "parse_values", "plan_campaigns", "read_checkpoint", "resolve_executor",
+    "check_outputs", "checkpoint_keys", "condition_base_seed", "condition_seeds", "default_batch", "launch_slots",
+    "list_checkpoints", "list_shards", "merge_shards", "parse_values", "plan_campaigns", "read_checkpoint", "resolve_executor",
     "run_condition", "run_sweep", "run_task", "run_trial_list", "shard_folder", "spec_from_toml", "survey",
     "toml_values", "trial_seed", "write_checkpoint",
 ]  # fmt: skip

@@ -34,7 +34,9 @@ from typing import Any
 from hopper.config import ConfigError, SimConfig
 from hopper.seeds import MAX_SEED, OFFSET_DERIVATION, SeedScheme, archive_seed_scheme
 from hopper.sweep import executors, shards
-from hopper.sweep.plan import CampaignOutcome, CampaignPlan, Key, TaskMaker, claimed_tasks, default_batch, grid_tasks
+from hopper.sweep.plan import (
+    CampaignOutcome, CampaignPlan, Key, TaskMaker, claimed_tasks, grid_tasks, task_size, task_slots,
+)  # fmt: skip
 from hopper.sweep.runner import SweepSummary, Target, archive_keys, check_run_args, client_provenance, drive
 from hopper.sweep.worker import TaskReport
 
@@ -109,7 +111,7 @@ def run_condition(
 
     seed: the campaign seed (None: the archive's, 0 for a new one).
     resume: `trials` is the condition's total; run only the missing k < trials.
-    batch: trials per task [:func:`hopper.sweep.plan.default_batch`].
+    batch: trials per task; on CUDA trials per launch [:func:`hopper.sweep.plan.task_size`].
     save_every: store frames every this many steps (such trials do not checkpoint).
     on_start(): called once the archive is checked, before any trial runs;
     on_report(report) as each task ends; on_progress: a
@@ -141,8 +143,9 @@ def run_condition(
                                                 below=trials if resume else None, on_leftovers=leftovers.merge))  # fmt: skip
         target.owner, target.on_merged, target.live_runs = claims.run_id, claims.archived, claims.live_runs
         run_prov = {"command_line": command_line, **scheme.provenance(), "executor": executor}
-        make = TaskMaker(0, config.to_json(), device, str(folder), run_prov, owner=claims.run_id, save_every=save_every)
-        size = batch or default_batch(device, trials, config.scene.n_particles)
+        make = TaskMaker(0, config.to_json(), device, str(folder), run_prov, owner=claims.run_id, save_every=save_every,
+                         slots=task_slots(device, batch))  # fmt: skip
+        size = task_size(device, trials, config.scene.n_particles, batch, executor, frames=save_every is not None)
         checkpoints = (
             (lambda: {}) if save_every is not None else (lambda: leftovers.checkpoints(claims.live_runs() | {claims.run_id}))
         )
@@ -191,8 +194,9 @@ def run_trial_list(
 
         append_trials(path, config, [], {**summary.provenance, **extra})
         target = Target(plan, folder, CampaignOutcome(plan, len(keys), 0), present=archive_keys(path))
-        make = TaskMaker(0, config.to_json(), device, str(folder), {"executor": executor, **extra}, save_every=save_every)
-        size = batch or default_batch(device, len(keys), config.scene.n_particles)
+        make = TaskMaker(0, config.to_json(), device, str(folder), {"executor": executor, **extra}, save_every=save_every,
+                         slots=task_slots(device, batch))  # fmt: skip
+        size = task_size(device, len(keys), config.scene.n_particles, batch, executor, frames=save_every is not None)
         drive([target], grid_tasks(make, list(keys), size, {}), summary, executor=executor, workers=workers,
               on_report=on_report, on_progress=on_progress)  # fmt: skip
         target.outcome.present_after = len(set(map(tuple, keys)) & archive_keys(path))

@@ -6,13 +6,18 @@ every other axis than w/d x g makes one archive per value, named
 condition having seed ``trial_seed(campaign_seed, w/d, g, k)``; those the archive and
 its shards do not hold are *missing*, and :func:`grid_tasks` packs them into tasks.
 
-Batching (one rule for `hopper sweep` and `hopper sim`, :func:`default_batch`): on
-the CPU one trial per task (workers stay busy to the end and each trial is archived
-as it ends), on CUDA every missing trial of the archive in one launch, up to 4096
-trials and :data:`CUDA_PARTICLES_PER_LAUNCH` particles.  Missing trials are taken
-round-robin over the conditions (a partial sweep has even counts per point); tasks
-of several trials hold one g each where they can, largest g first, because a launch
-lasts as long as its slowest trial and trial time grows as 1/g.
+Batching (one rule for `hopper sweep` and `hopper sim`, :func:`task_size` and
+:func:`launch_slots`): on the CPU one trial per task (workers stay busy to the end
+and each trial is archived as it ends); on CUDA every missing trial of the archive
+in one launch of at most 4096 trials and :data:`CUDA_PARTICLES_PER_LAUNCH`
+particles at once (or `--batch` trials), in one task whose launch's freed slots
+take its next trials as trials end (hopper.engine.Simulation's `slots`) where one
+process runs the tasks (inline), in tasks of one launch each for several GPU
+workers.
+Missing trials are taken round-robin over the conditions (a partial sweep has even
+counts per point); tasks of several trials hold one g each where they can, largest
+g first, because a launch lasts as long as its slowest trial and trial time grows
+as 1/g.
 """
 
 from __future__ import annotations
@@ -186,20 +191,47 @@ def survey(spec: SweepSpec, shard_root: str | os.PathLike | None = None) -> list
 # -- tasks -------------------------------------------------------------------------------------
 
 CUDA_PARTICLES_PER_LAUNCH = 4_000_000
-"""Trials per CUDA task: as many as keep one launch under this many particles
-(~0.5 GB of float64 state; the throughput plateaus long before)."""
+"""Trials per CUDA launch: as many as keep it under this many particles (~0.5 GB
+of float64 state; the throughput plateaus long before)."""
+
+CUDA_TRIALS_PER_LAUNCH = 4096
+"""At most this many trials in one CUDA launch."""
+
+
+def launch_slots(n_particles: int) -> int:
+    """Trials a CUDA launch holds at once: at most CUDA_TRIALS_PER_LAUNCH and
+    CUDA_PARTICLES_PER_LAUNCH particles.  A task of more trials fills the slots
+    of those that end with its next ones (hopper.engine.Simulation's `slots`)."""
+    return max(1, min(CUDA_TRIALS_PER_LAUNCH, CUDA_PARTICLES_PER_LAUNCH // max(n_particles, 1)))
 
 
 def default_batch(device: str, missing: int, n_particles: int = 800) -> int:
     """Trials per task: cpu 1 (workers stay busy to the end); cuda every missing
-    trial of the archive, at most CUDA_PARTICLES_PER_LAUNCH particles and 4096
-    trials (one launch); auto 64 (a CPU worker runs them one by one, a GPU worker
-    in one launch)."""
+    trial of the archive up to one launch's :func:`launch_slots`; auto 64 (a CPU
+    worker runs them one by one, a GPU worker in one launch)."""
     if device == "cpu":
         return 1
     if device == "auto":
         return max(1, min(missing, 64))
-    return max(1, min(missing, 4096, CUDA_PARTICLES_PER_LAUNCH // max(n_particles, 1)))
+    return max(1, min(missing, launch_slots(n_particles)))
+
+
+def task_size(device: str, missing: int, n_particles: int, batch: int | None, executor: str = "inline",
+              frames: bool = False) -> int:  # fmt: skip
+    """Trials per task.  On CUDA run inline (one process, one GPU), without
+    frames: every missing trial, in one launch of :func:`task_slots` trials at
+    once whose freed slots take the next ones.  Else `batch` (--batch) or
+    :func:`default_batch` (tasks of one launch each, which several GPU workers
+    share; frames need every trial of a launch from its start)."""
+    if device.startswith("cuda") and executor == "inline" and not frames:
+        return max(1, missing)
+    return batch or default_batch(device, missing, n_particles)
+
+
+def task_slots(device: str, batch: int | None) -> int | None:
+    """The trials a CUDA task's launch holds at once (--batch; None: the worker
+    takes :func:`launch_slots`)."""
+    return batch if device.startswith("cuda") else None
 
 
 def missing_round_robin(planned: Sequence[Key], present: set[Key]) -> list[Key]:
@@ -224,12 +256,13 @@ class TaskMaker:
     provenance: dict[str, Any]
     owner: str = ""
     save_every: int | None = None
+    slots: int | None = None
 
     def __call__(self, trials: Sequence[Key], checkpoints: dict[str, set[Key]]) -> Task:
         """A task of `trials`, with the checkpoint files (path -> keys held) that hold some of them."""
         held = tuple(p for p, keys in checkpoints.items() if not keys.isdisjoint(trials))
         return Task(self.campaign, self.config_json, tuple(trials), self.device, self.shard_dir, self.provenance, held,
-                    self.owner, self.save_every)  # fmt: skip
+                    self.owner, self.save_every, self.slots)  # fmt: skip
 
 
 def grid_tasks(make: TaskMaker, missing: list[Key], size: int, checkpoints: dict[str, set[Key]]) -> list[Task]:

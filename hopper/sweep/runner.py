@@ -27,8 +27,8 @@ from hopper.config import ConfigError
 from hopper.seeds import OFFSET_DERIVATION, SEED_DERIVATION
 from hopper.sweep import executors, shards
 from hopper.sweep.plan import (
-    CampaignOutcome, CampaignPlan, Key, TaskMaker, default_batch, grid_tasks, interleave, missing_round_robin,
-    plan_campaigns,
+    CampaignOutcome, CampaignPlan, Key, TaskMaker, grid_tasks, interleave, missing_round_robin,
+    plan_campaigns, task_size, task_slots,
 )  # fmt: skip
 from hopper.sweep.spec import SweepError, SweepSpec
 from hopper.sweep.worker import TaskReport, TrialSummary
@@ -237,7 +237,7 @@ def _check_resumable(plan: CampaignPlan, spec: SweepSpec, resume: bool, leftover
 
 
 def _open_sweep_target(i: int, plan: CampaignPlan, folder: Path, spec: SweepSpec, *, device: str, batch: int | None,
-                       client_prov: dict[str, Any], run_prov: dict[str, Any], summary: SweepSummary):  # fmt: skip
+                       executor: str, client_prov: dict[str, Any], run_prov: dict[str, Any], summary: SweepSummary):  # fmt: skip
     """Create the archive (empty) or check it, merge what a killed run left, and
     plan the missing trials: (Target, tasks)."""
     from hopper.archive import append_trials
@@ -255,8 +255,8 @@ def _open_sweep_target(i: int, plan: CampaignPlan, folder: Path, spec: SweepSpec
     shards.drop_spent_checkpoints(folder, present)
     held = {str(path): set(shards.checkpoint_keys(path)) for path in shards.list_checkpoints(folder)}
     outcome.checkpointed = len(set().union(*held.values()) - present) if held else 0
-    size = batch or default_batch(device, len(missing), plan.config.scene.n_particles)
-    make = TaskMaker(i, plan.config.to_json(), device, str(folder), run_prov)
+    size = task_size(device, len(missing), plan.config.scene.n_particles, batch, executor)
+    make = TaskMaker(i, plan.config.to_json(), device, str(folder), run_prov, slots=task_slots(device, batch))
     return Target(plan, folder, outcome, present), grid_tasks(make, missing, size, held)
 
 
@@ -282,7 +282,7 @@ def run_sweep(
     Args:
         device: where workers run trials ('cpu', 'cuda', 'cuda:k', 'auto').
         workers: processes for the processes executor or a Dask LocalCluster.
-        batch: seeds per task [see :func:`hopper.sweep.plan.default_batch`].
+        batch: seeds per task; on CUDA trials per launch [see :func:`hopper.sweep.plan.task_size`].
         merge_factor: merge shards into the archive at most once per
             ``merge_factor`` x (duration of the previous merge).
         connect_timeout: seconds to wait for the Dask scheduler.
@@ -320,7 +320,7 @@ def run_sweep(
         for i, (plan, folder) in enumerate(zip(plans, folders)):
             summary.provenance = client_provenance(device, plan.config.numerics.precision, command_line)
             run_prov = _sweep_provenance(spec, plan, summary.executor, command_line)
-            target, tasks = _open_sweep_target(i, plan, folder, spec, device=device, batch=batch,
+            target, tasks = _open_sweep_target(i, plan, folder, spec, device=device, batch=batch, executor=executor,
                                                client_prov=summary.provenance, run_prov=run_prov, summary=summary)  # fmt: skip
             targets.append(target)
             queues.append(tasks)

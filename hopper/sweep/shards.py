@@ -265,13 +265,13 @@ def resume_from_checkpoints(sim, paths: Sequence[str], config_json: str, device:
         saved = read_checkpoint(path, config_json, device)
         if saved is None:
             continue
-        rows, slots = [], []
+        rows, trials = [], []
         for r, key in enumerate(zip(saved["w_over_d"].tolist(), saved["g"].tolist(), saved["seed"].tolist())):
             key = (float(key[0]), float(key[1]), int(key[2]))
             if best.get(key, (0, None))[1] == path:
                 rows.append(r)
-                slots.append(wanted[key])
-        sim.resume_trials(saved, rows, slots)
+                trials.append(wanted[key])
+        sim.continue_trials(saved, rows, trials)
         resumed += len(rows)
     return resumed
 

@@ -5,9 +5,12 @@ and appends each finished trial to a fresh *shard* in the archive's shard folder
 (:mod:`hopper.sweep.shards`), returning a :class:`TaskReport` with the few numbers
 the client shows.  On the CPU a task runs its trials one launch each (a CPU launch
 runs on one thread), each appended to the shard as soon as it ends; on CUDA the
-whole task is one launch, and the trials that have ended are appended while the
-others run on (at most every :data:`SHARD_FLUSH_SECONDS`), so a launch killed
-midway loses only its running trials.  A launch also checkpoints its running
+whole task is one launch of at most :attr:`Task.slots` trials at once, whose freed
+slots take the task's next trials as trials end (smallest g first: the longest
+trials start first and the short ones fill the last slots), and the trials that
+have ended are appended while the others run on (at most every
+:data:`SHARD_FLUSH_SECONDS`), so a launch killed midway loses only its running
+trials.  A launch also checkpoints its running
 trials (:class:`hopper.sweep.shards.Checkpointer`) and continues those a
 checkpoint of the task holds; a task that stores frames does neither (frames are
 not checkpointed, so a continued trial would lack its earlier ones).
@@ -53,6 +56,9 @@ class Task:
     run that owns the whole shard folder, a sweep)."""
     save_every: int | None = None
     """Store frames every this many steps (None: none)."""
+    slots: int | None = None
+    """CUDA: trials in the launch at once, the rest starting in the slots of those
+    that end (None: :func:`hopper.sweep.plan.launch_slots`; without frames only)."""
 
 
 @dataclass
@@ -133,8 +139,26 @@ def _resolve_task_device(device: str) -> str:
 
 def _launches(device: str, specs: list) -> list[list]:
     """How a worker splits its task into launches: on the CPU one trial each (a
-    CPU launch runs on one thread; each trial is archived as it ends), on CUDA one."""
+    CPU launch runs on one thread; each trial is archived as it ends), on CUDA one
+    (of :func:`_slots` trials at once)."""
     return [specs[i : i + 1] for i in range(len(specs))] if device == "cpu" else [specs]
+
+
+def _slots(task: Task, device: str, n_particles: int, n_trials: int) -> int | None:
+    """The trials a launch of `n_trials` holds at once: on CUDA Task.slots or
+    launch_slots; all of them on the CPU and with frames (which need every trial
+    from the launch's start)."""
+    from hopper.sweep.plan import launch_slots
+
+    if device == "cpu" or task.save_every is not None:
+        return None
+    return min(n_trials, task.slots or launch_slots(n_particles))
+
+
+def _longest_first(batch: list) -> list:
+    """A refilled launch's order: smallest g first (trial time grows as 1/g), so
+    the longest trials start at once and the short ones fill the last slots."""
+    return sorted(batch, key=lambda t: t.g)
 
 
 def shard_name(task: Task) -> str:
@@ -171,7 +195,8 @@ class _ShardWriter:
 
 def run_task(task: Task) -> TaskReport:
     """Run a task's trials and write them to a fresh shard; CPU: one trial at a
-    time, each appended to the shard as soon as it ends; CUDA: all in one batch."""
+    time, each appended to the shard as soon as it ends; CUDA: all in one batch,
+    at most Task.slots at once."""
     import platform
 
     from hopper.config import SimConfig
@@ -198,7 +223,9 @@ def run_task(task: Task) -> TaskReport:
     t_start = time.perf_counter()
     for batch in _launches(device, specs):
         ended = ThrottledFlush(write, SHARD_FLUSH_SECONDS)  # the shard grows as trials end
-        sim = Simulation(config, batch, device, save_every=task.save_every)
+        slots = _slots(task, device, config.scene.n_particles, len(batch))
+        batch = _longest_first(batch) if slots is not None and slots < len(batch) else batch
+        sim = Simulation(config, batch, device, save_every=task.save_every, slots=slots)
         # frames are not checkpointed: a trial that stores them runs from its start
         saver = None
         if task.save_every is None:
@@ -210,7 +237,7 @@ def run_task(task: Task) -> TaskReport:
             if saver is not None:
                 saver.maybe(sim)
             if meter is not None:
-                meter(status, remaining)
+                meter(status, remaining, sim.origin)
 
         sim.run(on_finished=ended, progress=progress)
         ended.close()
