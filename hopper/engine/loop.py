@@ -10,6 +10,7 @@ future depends on its own state only, and sums run over sorted lists.
 
 from __future__ import annotations
 
+import math
 import time
 from typing import TYPE_CHECKING, Callable
 
@@ -88,7 +89,7 @@ class ChunkLoop:
                 running = sim.state.trial_running.numpy()
                 if on_finished is not None:
                     self._report_ended(sim, running, on_finished)
-                if not running.any() or (max_steps is not None and done_steps >= max_steps):
+                if not (running.any() or sim.waiting) or (max_steps is not None and done_steps >= max_steps):
                     break
                 if self._compaction_due(sim, running):
                     sim.compact()
@@ -119,10 +120,16 @@ class ChunkLoop:
 
     @staticmethod
     def _compaction_due(sim: "Simulation", running: np.ndarray) -> bool:
-        """Whether the batch should shrink to its running trials (Tuning.compact_fraction)."""
-        n_running, T = int(running.sum()), sim.state.T
-        return (sim.frames.save_every is None and n_running <= sim.tuning.compact_fraction * T
-                and T - n_running >= sim.tuning.compact_min_trials)  # fmt: skip
+        """Whether the batch should shrink to its running trials (Tuning.compact_fraction),
+        or, while trials wait, start them in the freed slots: once refill_fraction of
+        the slots and compact_min_trials are free, or every waiting trial or every
+        slot could start."""
+        n_running, T, tuning = int(running.sum()), sim.state.T, sim.tuning
+        if sim.waiting:
+            enough = max(tuning.compact_min_trials, math.ceil(tuning.refill_fraction * sim.slots))
+            return sim.slots - n_running >= max(1, min(enough, sim.waiting, sim.slots))
+        return (sim.frames.save_every is None and n_running <= tuning.compact_fraction * T
+                and T - n_running >= tuning.compact_min_trials)  # fmt: skip
 
     @staticmethod
     def _chunk_steps(sim: "Simulation", chunk: int, done_steps: int, max_steps: int | None) -> int:
