@@ -49,7 +49,8 @@ def _rows(paths):
                 {
                     "archive": path,
                     "preset": c.config.preset,
-                    "solver": c.config.numerics.solver,
+                    # the implicit method has no velocity solver: name the method
+                    "solver": "implicit" if c.config.numerics.integrator == "implicit" else c.config.numerics.solver,
                     "N": c.config.scene.n_particles,
                     "w_over_d": w,
                     "g": g,
