@@ -158,8 +158,16 @@ def sweep(
     set_values: Optional[List[str]] = typer.Option(
         None, "--set", help="Any configuration field: section.field=VALUES, e.g. protocol.clog_speed=1e-9 (repeatable)."
     ),
-    device: str = typer.Option(
-        "cpu", "--device", "-d", help="cpu, cuda, cuda:k, or auto (each worker its GPU if it has one, else cpu)."
+    device: Optional[str] = typer.Option(
+        None,
+        "--device",
+        "-d",
+        help="cpu (default), cuda, cuda:k, or auto (each worker its HOPPER_DEVICE, else its GPU if it has one, else cpu).",
+    ),
+    devices: Optional[str] = typer.Option(
+        None,
+        "--devices",
+        help="Several devices, one worker each: cuda:0,cuda:1, cuda (every CUDA device here), cpu,cpu (instead of --device and --workers).",
     ),
     workers: int = typer.Option(
         0, "--workers", help="Worker processes (processes executor, Dask LocalCluster) (0: one per core)."
@@ -198,16 +206,18 @@ def sweep(
         raise fail(f"no such sweep file: {config_file}")
     if shard_dir is not None and not shard_dir.is_dir():
         raise fail(f"--shard-dir {shard_dir} is not a folder")
+    device_list = _device_list(devices, device, workers, executor, scheduler)
+    device = device or "cpu"
     options = {
         "w_over_d": w_over_d, "g": g, "preset": preset_name, "particles": particles, "dt": dt, "solver": solver,
         "integrator": integrator, "precision": precision, "tol": tol, "max_time": max_time,
         "half_width": half_width, "wall_angle": wall_angle, "clog_test": clog_test,
     }  # fmt: skip
     spec = spec_from_options(config_file, options, set_values or [], out=out, seed=seed, trials=trials)
-    n_workers = workers or os.cpu_count() or 1
+    n_workers = len(device_list) if device_list else workers or os.cpu_count() or 1
     plans = plan_campaigns(spec)
     check_outputs(plans, shard_dir)
-    _warn_feasibility(plans, spec.trials, device, n_workers, batch)
+    _warn_feasibility(plans, spec.trials, device_list[0] if device_list else device, n_workers, batch)
 
     if dry_run:
         console.print(_plan_table(spec, survey(spec, shard_dir)))
@@ -233,12 +243,24 @@ def sweep(
                 state["bar"].in_trial(*report)
 
         summary = run_sweep(
-            spec, device=device, workers=n_workers, batch=batch, executor=executor, scheduler=scheduler,
+            spec, device=device, devices=device_list, workers=n_workers, batch=batch, executor=executor, scheduler=scheduler,
             shard_root=shard_dir, resume=resume, command_line=command_line(), on_start=on_start, on_report=on_report,
             on_progress=on_progress,
         )  # fmt: skip
 
     _print_summary(summary, spec)
+
+
+def _device_list(devices: Optional[str], device: Optional[str], workers: int, executor: str,
+                 scheduler: Optional[str]) -> list[str]:  # fmt: skip
+    """The devices of --devices, checked here (a single one is --device); [] without it."""
+    from hopper.sweep.devices import check_devices_options, parse_devices
+
+    if devices is None:
+        return []
+    listed = parse_devices(devices)
+    check_devices_options(listed, device, workers, executor, scheduler)
+    return listed
 
 
 def _print_summary(summary, spec) -> None:

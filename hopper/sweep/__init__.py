@@ -12,6 +12,8 @@ sim` (:func:`run_condition`: trials of one condition, a one-point sweep).
 - :mod:`~hopper.sweep.worker` — a task run by a worker, its trials written to a shard as they end;
 - :mod:`~hopper.sweep.shards` — shards, merges, checkpoints, the locks of the shard folder;
 - :mod:`~hopper.sweep.executors` — inline, worker processes, Dask;
+- :mod:`~hopper.sweep.devices` — several devices, one worker each (`--devices`),
+  and a worker's own device (``HOPPER_DEVICE``);
 - :mod:`~hopper.sweep.runner` — the client's loop and :func:`run_sweep`;
 - :mod:`~hopper.sweep.condition` — :func:`run_condition` (`hopper sim`) and
   :func:`run_trial_list` (given seeds).

@@ -217,21 +217,27 @@ def default_batch(device: str, missing: int, n_particles: int = 800) -> int:
 
 
 def task_size(device: str, missing: int, n_particles: int, batch: int | None, executor: str = "inline",
-              frames: bool = False) -> int:  # fmt: skip
+              frames: bool = False, devices: Sequence[str] = ()) -> int:  # fmt: skip
     """Trials per task.  On CUDA run inline (one process, one GPU), without
     frames: every missing trial, in one launch of :func:`task_slots` trials at
     once whose freed slots take the next ones.  Else `batch` (--batch) or
     :func:`default_batch` (tasks of one launch each, which several GPU workers
-    share; frames need every trial of a launch from its start)."""
+    share; frames need every trial of a launch from its start); on several
+    `devices` (one worker each) with a GPU among them, tasks of one launch each,
+    at least one per device."""
+    if devices and batch is None and any(d.startswith("cuda") for d in devices):
+        return max(1, min(launch_slots(n_particles), math.ceil(missing / len(devices))))
+    if devices and batch is None:
+        return 1
     if device.startswith("cuda") and executor == "inline" and not frames:
         return max(1, missing)
     return batch or default_batch(device, missing, n_particles)
 
 
-def task_slots(device: str, batch: int | None) -> int | None:
+def task_slots(device: str, batch: int | None, devices: Sequence[str] = ()) -> int | None:
     """The trials a CUDA task's launch holds at once (--batch; None: the worker
     takes :func:`launch_slots`)."""
-    return batch if device.startswith("cuda") else None
+    return batch if device.startswith("cuda") or any(d.startswith("cuda") for d in devices) else None
 
 
 def missing_round_robin(planned: Sequence[Key], present: set[Key]) -> list[Key]:

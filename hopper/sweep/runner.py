@@ -128,7 +128,7 @@ def _take_report(target: Target, report: TaskReport, summary: SweepSummary) -> N
 
 def drive(targets: Sequence[Target], tasks: Iterable, summary: SweepSummary, *, executor: str, workers: int,
           client: Any = None, merge_factor: float = 20.0, on_report: Callable[[TaskReport], None] | None = None,
-          on_progress=None) -> None:  # fmt: skip
+          on_progress=None, devices: Sequence[str] = ()) -> None:  # fmt: skip
     """Run the tasks, merging the shards they report into their archives as they
     come (spaced by `merge_factor`), then every shard the run owns; on any error
     (KeyboardInterrupt included) what finished is merged before it propagates."""
@@ -137,7 +137,7 @@ def drive(targets: Sequence[Target], tasks: Iterable, summary: SweepSummary, *, 
         todo = iter(tasks)
         first = next(todo, None)  # no executor (no worker pool) for a run with nothing to do
         if first is not None:
-            for report in executors.execute(_chain(first, todo), executor, workers, client, on_progress):
+            for report in executors.execute(_chain(first, todo), executor, workers, client, on_progress, devices):
                 _take_report(targets[report.campaign], report, summary)
                 if on_report is not None:
                     on_report(report)
@@ -197,8 +197,10 @@ def check_outputs(plans: Sequence[CampaignPlan], shard_root: str | os.PathLike |
 # -- the sweep ---------------------------------------------------------------------------------
 
 
-def _sweep_provenance(spec: SweepSpec, plan: CampaignPlan, executor: str, command_line: str) -> dict[str, Any]:
+def _sweep_provenance(spec: SweepSpec, plan: CampaignPlan, executor: str, command_line: str,
+                      devices: Sequence[str]) -> dict[str, Any]:  # fmt: skip
     return {
+        **({"devices": ",".join(devices)} if devices else {}),
         "command_line": command_line,
         "seed_derivation": SEED_DERIVATION,
         "sweep_campaign_seed": spec.seed,
@@ -237,7 +239,8 @@ def _check_resumable(plan: CampaignPlan, spec: SweepSpec, resume: bool, leftover
 
 
 def _open_sweep_target(i: int, plan: CampaignPlan, folder: Path, spec: SweepSpec, *, device: str, batch: int | None,
-                       executor: str, client_prov: dict[str, Any], run_prov: dict[str, Any], summary: SweepSummary):  # fmt: skip
+                       executor: str, client_prov: dict[str, Any], run_prov: dict[str, Any], summary: SweepSummary,
+                       devices: Sequence[str] = ()):  # fmt: skip
     """Create the archive (empty) or check it, merge what a killed run left, and
     plan the missing trials: (Target, tasks)."""
     from hopper.archive import append_trials
@@ -255,15 +258,43 @@ def _open_sweep_target(i: int, plan: CampaignPlan, folder: Path, spec: SweepSpec
     shards.drop_spent_checkpoints(folder, present)
     held = {str(path): set(shards.checkpoint_keys(path)) for path in shards.list_checkpoints(folder)}
     outcome.checkpointed = len(set().union(*held.values()) - present) if held else 0
-    size = task_size(device, len(missing), plan.config.scene.n_particles, batch, executor)
-    make = TaskMaker(i, plan.config.to_json(), device, str(folder), run_prov, slots=task_slots(device, batch))
+    size = task_size(device, len(missing), plan.config.scene.n_particles, batch, executor, devices=devices)
+    make = TaskMaker(i, plan.config.to_json(), device, str(folder), run_prov, slots=task_slots(device, batch, devices))
     return Target(plan, folder, outcome, present), grid_tasks(make, missing, size, held)
+
+
+def _where(device: str, devices: tuple[str, ...], workers: int, batch: int | None, executor: str,
+           scheduler: str | None) -> tuple[str, tuple[str, ...], int, str]:  # fmt: skip
+    """(device, devices, workers, executor) of a sweep, checked: several devices run
+    one worker each, whose tasks' 'auto' is the worker's own device; one is `device`."""
+    from hopper.engine import resolve_device
+    from hopper.warp_setup import init_warp
+
+    init_warp()
+    for name in devices:
+        if name != "cpu" and not re.fullmatch(r"cuda(:\d+)?", name):
+            raise ConfigError(f"unknown device {name!r} in devices; choose cpu, cuda or cuda:k")
+        resolve_device(name)  # one worker per device of this machine (a LocalCluster's included)
+    if devices and scheduler is not None:
+        raise SweepError("devices are this machine's; a scheduler's workers own theirs (HOPPER_DEVICE, device 'auto')")
+    if len(devices) == 1:
+        device, devices = devices[0], ()
+    if devices:
+        device, workers = "auto", len(devices)
+    check_run_args(device, workers, batch)
+    executor = executors.resolve_executor(executor, device, workers, scheduler)
+    if executor != "dask" and device != "auto":
+        resolve_device(device)  # fail now if this machine lacks it (Dask workers check their own)
+    if executor == "dask":
+        executors.import_dask()
+    return device, devices, workers, executor
 
 
 def run_sweep(
     spec: SweepSpec,
     *,
     device: str = "cpu",
+    devices: Sequence[str] = (),
     workers: int = 1,
     batch: int | None = None,
     executor: str = "auto",
@@ -281,6 +312,9 @@ def run_sweep(
 
     Args:
         device: where workers run trials ('cpu', 'cuda', 'cuda:k', 'auto').
+        devices: several devices (:func:`hopper.sweep.devices.parse_devices`),
+            one worker each (processes executor or Dask LocalCluster; instead
+            of `device` and `workers`).
         workers: processes for the processes executor or a Dask LocalCluster.
         batch: seeds per task; on CUDA trials per launch [see :func:`hopper.sweep.plan.task_size`].
         merge_factor: merge shards into the archive at most once per
@@ -293,16 +327,7 @@ def run_sweep(
 
     Raises SweepError, ConfigError, ArchiveError (one-line messages).
     """
-    from hopper.engine import resolve_device
-    from hopper.warp_setup import init_warp
-
-    init_warp()
-    check_run_args(device, workers, batch)
-    executor = executors.resolve_executor(executor, device, workers, scheduler)
-    if executor != "dask" and device != "auto":
-        resolve_device(device)  # fail now if this machine lacks it (Dask workers check their own)
-    if executor == "dask":
-        executors.import_dask()
+    device, devices, workers, executor = _where(device, tuple(devices), workers, batch, executor, scheduler)
     plans = plan_campaigns(spec)
     check_outputs(plans, shard_root)
 
@@ -313,21 +338,26 @@ def run_sweep(
         _check_resumable(plan, spec, resume, shards.list_shards(folder))
 
     with contextlib.ExitStack() as stack:
-        client = stack.enter_context(executors.dask_client(workers, scheduler, connect_timeout)) if executor == "dask" else None
+        client = (
+            stack.enter_context(executors.dask_client(workers, scheduler, connect_timeout, devices))
+            if executor == "dask"
+            else None
+        )
         for plan, folder in zip(plans, folders):
             stack.enter_context(shards.holding_run_lock(folder, plan.path))
         targets, queues = [], []
         for i, (plan, folder) in enumerate(zip(plans, folders)):
             summary.provenance = client_provenance(device, plan.config.numerics.precision, command_line)
-            run_prov = _sweep_provenance(spec, plan, summary.executor, command_line)
+            run_prov = _sweep_provenance(spec, plan, summary.executor, command_line, devices)
             target, tasks = _open_sweep_target(i, plan, folder, spec, device=device, batch=batch, executor=executor,
-                                               client_prov=summary.provenance, run_prov=run_prov, summary=summary)  # fmt: skip
+                                               client_prov=summary.provenance, run_prov=run_prov, summary=summary,
+                                               devices=devices)  # fmt: skip
             targets.append(target)
             queues.append(tasks)
         if on_start is not None:
             on_start([t.outcome for t in targets])
         drive(targets, interleave(queues), summary, executor=executor, workers=workers, client=client,
-              merge_factor=merge_factor, on_report=on_report, on_progress=on_progress)  # fmt: skip
+              merge_factor=merge_factor, on_report=on_report, on_progress=on_progress, devices=devices)  # fmt: skip
         for target in targets:
             present = archive_keys(target.plan.path)
             planned = set(target.plan.planned(spec.seed, spec.trials))

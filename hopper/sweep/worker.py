@@ -45,7 +45,8 @@ class Task:
     trials: tuple[tuple[float, float, int], ...]
     """(w/d, g, seed) of each trial."""
     device: str
-    """'cpu', 'cuda', 'cuda:k', or 'auto' (the worker's GPU if it has one, else cpu)."""
+    """'cpu', 'cuda', 'cuda:k', or 'auto' (the worker's own device: its HOPPER_DEVICE,
+    else its GPU if it has one, else cpu; :func:`hopper.sweep.devices.worker_device`)."""
     shard_dir: str
     provenance: dict[str, Any]
     """Run-level provenance (command line, seed derivation, ...)."""
@@ -131,10 +132,9 @@ def _worker_provenance(device: str, precision: str) -> dict[str, Any]:
 def _resolve_task_device(device: str) -> str:
     if device != "auto":
         return device
-    import warp as wp
+    from hopper.sweep.devices import worker_device
 
-    wp.init()
-    return "cuda" if wp.is_cuda_available() else "cpu"
+    return worker_device()
 
 
 def _launches(device: str, specs: list) -> list[list]:
