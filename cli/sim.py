@@ -103,7 +103,10 @@ def sim(
         False, "--resume", help="--trials is the condition's total: run only the k < TRIALS the archive lacks."
     ),
     out: Path = typer.Option(Path("campaign.h5"), "--out", "-o", help="Campaign archive (HDF5); appended to if it exists."),
-    device: str = typer.Option("cpu", "--device", "-d", help="cpu, cuda or cuda:k."),
+    device: Optional[str] = typer.Option(None, "--device", "-d", help="cpu (default), cuda or cuda:k."),
+    devices: Optional[str] = typer.Option(
+        None, "--devices", help="Several devices, one worker each: cuda:0,cuda:1, cuda (every CUDA device here), cpu,cpu."
+    ),
     preset_name: str = typer.Option(
         "paper", "--preset", help="paper (the paper's model) or weeks2017 (the 2017 reference code)."
     ),
@@ -150,6 +153,7 @@ def sim(
     from hopper.outputs import check_output_file
 
     _check_options(seed, trials, batch, workers, save_every, out)
+    device_list = _device_list(devices, device, workers)
     check_output_file(out, "--out")  # before any trial runs
     state = _initial_state(initial, particles, trials)
     if state is not None:
@@ -181,11 +185,12 @@ def sim(
         def on_warning(text):
             err_console.print(f"[yellow]warning:[/] {escape(text)}", highlight=False, soft_wrap=True)
 
-        run = run_trials(cfg, trials=trials, seed=seed, out=out, device=device, workers=workers, batch=batch,
+        run = run_trials(cfg, trials=trials, seed=seed, out=out, device=device or "cpu", devices=device_list,
+                         workers=workers, batch=batch,
                          save_every=save_every, resume=resume, command_line=command_line(), on_start=on_start,
                          on_trials_done=on_done, on_warning=on_warning, on_progress=on_progress,
                          keep_results=False)  # fmt: skip
-    _print_run(rows, run, out)
+    _print_run(rows, run, out, ",".join(device_list))
 
 
 def _check_options(
@@ -207,6 +212,17 @@ def _check_options(
         raise fail(f"--out must end in .h5 or .hdf5, got {out}")
 
 
+def _device_list(devices: Optional[str], device: Optional[str], workers: int) -> list[str]:
+    """The devices of --devices, checked ([] without it)."""
+    from hopper.sweep.devices import check_devices_options, parse_devices
+
+    if devices is None:
+        return []
+    listed = parse_devices(devices)
+    check_devices_options(listed, device, workers, "auto", None)
+    return listed
+
+
 def _initial_state(initial: Optional[Path], particles: Optional[int], trials: int):
     """The --initial state (None without it), checked against --particles and --trials."""
     if initial is None:
@@ -221,14 +237,14 @@ def _initial_state(initial: Optional[Path], particles: Optional[int], trials: in
     return state
 
 
-def _print_run(rows, run, out: Path) -> None:
+def _print_run(rows, run, out: Path, on: str = "") -> None:
     """The run's table, its cost, and its unstable trials (exit 1)."""
     summary, prov = run.summary, run.provenance
     print_table(summary_table(rows, f"{out.name}: this run"), keep=2)
     console.print(f"{len(rows)} trials appended to {out}")
     rate = summary.particle_steps / max(summary.wall_time, 1e-9)
     console.print(
-        f"{summary.particle_steps:.3g} particle-steps in {summary.wall_time:.1f} s: {rate:.3g} particle-steps/s on {prov['device_name']}"
+        f"{summary.particle_steps:.3g} particle-steps in {summary.wall_time:.1f} s: {rate:.3g} particle-steps/s on {on or prov['device_name']}"
     )
     if summary.failures:
         for r in summary.failures:

@@ -292,6 +292,7 @@ def run_trials(
     seed: int | None = None,
     out: PathLike | None = None,
     device: str = "cpu",
+    devices: Sequence[str] = (),
     workers: int = 1,
     batch: int | None = None,
     save_every: int | None = None,
@@ -315,8 +316,9 @@ def run_trials(
     None: the archive's campaign seed (0 for a new one); another one is refused.
     ``resume``: ``trials`` is the condition's total, and only the k < trials the
     archive lacks run.  ``workers``: CPU worker processes (0: one per core; at
-    most one per trial); ``batch``: trials per task (CPU: 1; CUDA: all, up to a
-    launch's worth); ``save_every``: store every particle's position every this
+    most one per trial); ``devices``: several devices, one worker each (instead
+    of ``device`` and ``workers``); ``batch``: trials per task (CPU: 1; CUDA:
+    all, up to a launch's worth); ``save_every``: store every particle's position every this
     many steps (frames).  ``on_start()`` is called once the checks have passed,
     before any trial runs; ``on_trials_done(trials)`` with the summaries
     (:class:`hopper.sweep.TrialSummary`: w_over_d, g, seed, outcome, n_out,
@@ -347,8 +349,8 @@ def run_trials(
         if out.suffix not in (".h5", ".hdf5"):
             raise ConfigError(f"the archive must end in .h5 or .hdf5, got {out}")
         check_output_file(out, "the archive")  # before any trial runs
-    n_workers = min(workers or os.cpu_count() or 1, trials)
-    for warning in check_feasible(config, trials, device, n_workers, batch):
+    n_workers = len(devices) if devices else min(workers or os.cpu_count() or 1, trials)
+    for warning in check_feasible(config, trials, devices[0] if devices else device, n_workers, batch):
         if on_warning is not None:
             on_warning(warning)
 
@@ -358,8 +360,8 @@ def run_trials(
 
     with tempfile.TemporaryDirectory(prefix="hopper-") if out is None else contextlib.nullcontext() as tmp:
         path = Path(tmp) / "trials.h5" if out is None else out  # in memory: a private archive, read back
-        run = run_condition(config, path, trials=trials, seed=seed, resume=resume, device=device, workers=n_workers,
-                            batch=batch, save_every=save_every, command_line=command_line or " ".join(sys.argv),
+        run = run_condition(config, path, trials=trials, seed=seed, resume=resume, device=device, devices=devices,
+                            workers=n_workers, batch=batch, save_every=save_every, command_line=command_line or " ".join(sys.argv),
                             on_start=on_start, on_report=report, on_progress=on_progress)  # fmt: skip
         ran = {(t.w_over_d, t.g, t.seed) for t in run.campaigns[0].trials}
         results = read_results(path, ran) if keep_results and ran else []

@@ -69,6 +69,21 @@ def test_devices_on_a_dask_local_cluster_of_one_worker_per_device(tmp_path, one_
     assert all(a["device"] == "cpu" for a in c.appends[1:]) and len(c.appends) >= 2
 
 
+def test_sim_on_devices_cpu_cpu_equals_sim_on_one_worker(tmp_path):
+    sim = ["sim", "--particles", "20", "--g", "0.05", "--half-width", "8", "--solver", "lagged", "-w", "0.6", "--trials", "3"]
+    one, two = tmp_path / "one.h5", tmp_path / "two.h5"
+    r = runner.invoke(app, [*sim, "--out", str(one), "--device", "cpu", "--workers", "1"])
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(app, [*sim, "--out", str(two), "--devices", "cpu,cpu"], env={"COLUMNS": "400"})
+    assert r.exit_code == 0 and "3 trials appended" in r.output and "particle-steps/s on cpu,cpu" in r.output, r.output
+    got, want = results(two), results(one)
+    assert sorted(got) == sorted(want) and len(got) == 3
+    assert all(compare(r, got[key]) == [] for key, r in want.items())
+    assert all(a["device"] == "cpu" for a in open_archive(two).appends[1:])
+    r = runner.invoke(app, [*sim, "--out", str(tmp_path / "x.h5"), "--devices", "cpu", "--device", "cpu"])
+    one_line_error(r, "give --device or --devices, not both")
+
+
 @pytest.mark.parametrize(
     "args, message",
     [

@@ -37,7 +37,7 @@ from hopper.sweep import executors, shards
 from hopper.sweep.plan import (
     CampaignOutcome, CampaignPlan, Key, TaskMaker, claimed_tasks, grid_tasks, task_size, task_slots,
 )  # fmt: skip
-from hopper.sweep.runner import SweepSummary, Target, archive_keys, check_run_args, client_provenance, drive
+from hopper.sweep.runner import SweepSummary, Target, archive_keys, check_run_args, client_provenance, drive, placement
 from hopper.sweep.worker import TaskReport
 
 
@@ -97,6 +97,7 @@ def run_condition(
     seed: int | None = None,
     resume: bool = False,
     device: str = "cpu",
+    devices: Sequence[str] = (),
     workers: int = 1,
     batch: int | None = None,
     save_every: int | None = None,
@@ -112,6 +113,7 @@ def run_condition(
     seed: the campaign seed (None: the archive's, 0 for a new one).
     resume: `trials` is the condition's total; run only the missing k < trials.
     batch: trials per task; on CUDA trials per launch [:func:`hopper.sweep.plan.task_size`].
+    devices: several devices, one worker process each (instead of `device` and `workers`).
     save_every: store frames every this many steps (such trials do not checkpoint).
     on_start(): called once the archive is checked, before any trial runs;
     on_report(report) as each task ends; on_progress: a
@@ -121,13 +123,8 @@ def run_condition(
     Raises ConfigError, SweepError, ArchiveError (one line).
     """
     from hopper.claims import SeedClaims
-    from hopper.engine import resolve_device
-    from hopper.warp_setup import init_warp
 
-    init_warp()
-    resolve_device(device)  # fail now if this machine lacks it
-    check_run_args(device, workers, batch)
-    executor = executors.resolve_executor("auto", device, workers, None)
+    device, devices, workers, executor = placement(device, tuple(devices), workers, batch, "auto", None)
     path = Path(out)
     w, g = config.scene.w_over_d, config.physics.g
     plan = CampaignPlan(path, config, {}, ((w, g),))
@@ -142,17 +139,18 @@ def run_condition(
         claims = stack.enter_context(SeedClaims(folder, path, (w, g), lambda k: scheme.seed(w, g, k), trials,
                                                 below=trials if resume else None, on_leftovers=leftovers.merge))  # fmt: skip
         target.owner, target.on_merged, target.live_runs = claims.run_id, claims.archived, claims.live_runs
-        run_prov = {"command_line": command_line, **scheme.provenance(), "executor": executor}
+        run_prov = {"command_line": command_line, **scheme.provenance(), "executor": executor,
+                    **({"devices": ",".join(devices)} if devices else {})}  # fmt: skip
         make = TaskMaker(0, config.to_json(), device, str(folder), run_prov, owner=claims.run_id, save_every=save_every,
-                         slots=task_slots(device, batch))  # fmt: skip
-        size = task_size(device, trials, config.scene.n_particles, batch, executor, frames=save_every is not None)
+                         slots=task_slots(device, batch, devices))  # fmt: skip
+        size = task_size(device, trials, config.scene.n_particles, batch, executor, save_every is not None, devices)
         checkpoints = (
             (lambda: {}) if save_every is not None else (lambda: leftovers.checkpoints(claims.live_runs() | {claims.run_id}))
         )
         if on_start is not None:
             on_start()
         drive([target], claimed_tasks(make, claims, size, checkpoints), summary, executor=executor, workers=workers,
-              merge_factor=merge_factor, on_report=on_report, on_progress=on_progress)  # fmt: skip
+              merge_factor=merge_factor, on_report=on_report, on_progress=on_progress, devices=devices)  # fmt: skip
         target.outcome.planned = claims.given - len(summary.failures)
         target.outcome.present_after = len({(t.w_over_d, t.g, t.seed) for t in target.outcome.trials} & archive_keys(path))
     summary.campaigns = [target.outcome]

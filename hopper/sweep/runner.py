@@ -263,7 +263,7 @@ def _open_sweep_target(i: int, plan: CampaignPlan, folder: Path, spec: SweepSpec
     return Target(plan, folder, outcome, present), grid_tasks(make, missing, size, held)
 
 
-def _where(device: str, devices: tuple[str, ...], workers: int, batch: int | None, executor: str,
+def placement(device: str, devices: tuple[str, ...], workers: int, batch: int | None, executor: str,
            scheduler: str | None) -> tuple[str, tuple[str, ...], int, str]:  # fmt: skip
     """(device, devices, workers, executor) of a sweep, checked: several devices run
     one worker each, whose tasks' 'auto' is the worker's own device; one is `device`."""
@@ -327,7 +327,7 @@ def run_sweep(
 
     Raises SweepError, ConfigError, ArchiveError (one-line messages).
     """
-    device, devices, workers, executor = _where(device, tuple(devices), workers, batch, executor, scheduler)
+    device, devices, workers, executor = placement(device, tuple(devices), workers, batch, executor, scheduler)
     plans = plan_campaigns(spec)
     check_outputs(plans, shard_root)
 
