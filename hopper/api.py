@@ -427,6 +427,7 @@ def sweep(
     seed: int = 0,
     out: PathLike = "sweep.h5",
     *,
+    devices: Sequence[str] = (),
     workers: int = 1,
     batch: int | None = None,
     executor: str = "auto",
@@ -442,8 +443,9 @@ def sweep(
     (docs/campaigns.md); the sweep is crash-safe, and ``resume=True`` continues
     one in ``out`` (without it an existing ``out`` is an error).  ``executor``:
     'auto', 'inline', 'processes' or 'dask' (``scheduler``: a Dask scheduler's
-    address); ``workers``: processes; ``on_report(report)`` is called as each task
-    ends.  ``**overrides``: configuration fields by name, one value each
+    address); ``workers``: processes; ``devices``: several devices, e.g.
+    ``["cuda:0", "cuda:1"]``, one worker each (instead of ``device`` and
+    ``workers``); ``on_report(report)`` is called as each task ends.  ``**overrides``: configuration fields by name, one value each
     (:func:`make_config`); for axes that make one archive per value (N, solver,
     ...) use :func:`hopper.sweep.run_sweep` with a :class:`~hopper.sweep.SweepSpec`.
 
@@ -487,6 +489,7 @@ def sweep(
     summary = run_sweep(
         spec,
         device=device,
+        devices=devices,
         workers=workers,
         batch=batch,
         executor=executor,

@@ -84,6 +84,18 @@ def test_sim_on_devices_cpu_cpu_equals_sim_on_one_worker(tmp_path):
     one_line_error(r, "give --device or --devices, not both")
 
 
+def test_python_sweep_on_devices_and_its_bad_devices(tmp_path, one_worker):
+    import hopper
+    from hopper.config import ConfigError
+
+    grid = {"w_over_d": [0.6, 2.0], "g": 0.05, "n_particles": 20, "trials": 2, "half_width": 8.0, "solver": "lagged"}
+    hopper.sweep(**grid, out=tmp_path / "api.h5", devices=["cpu", "cpu"])
+    assert_same_trials(tmp_path / "api.h5", one_worker)
+    with pytest.raises(ConfigError, match="unknown device 'tpu' in devices"):
+        hopper.sweep(**grid, out=tmp_path / "x.h5", devices=["cpu", "tpu"])
+    assert not (tmp_path / "x.h5").exists()
+
+
 @pytest.mark.parametrize(
     "args, message",
     [
