@@ -100,6 +100,7 @@ def test_python_sweep_on_devices_and_its_bad_devices(tmp_path, one_worker):
     "args, message",
     [
         (["--devices", "cuda:7"], "unknown or unavailable device 'cuda:7'"),
+        (["--devices", "cpu,cuda"], "--devices cuda: this machine has no CUDA device"),
         (["--devices", ""], "--devices needs a comma-separated list of devices"),
         (["--devices", "cpu,gpu"], "--devices: unknown device 'gpu'"),
         (["--devices", "cpu", "--device", "cuda"], "give --device or --devices, not both"),
@@ -112,8 +113,8 @@ def test_bad_devices_are_one_line_exit_2_and_no_archive(tmp_path, monkeypatch, a
     import warp as wp
 
     wp.init()
-    if args[1] == "cuda:7" and wp.get_cuda_device_count() > 7:
-        pytest.skip("this machine has a cuda:7")
+    if ("cuda:7" in args[1] and wp.get_cuda_device_count() > 7) or (args[1] == "cpu,cuda" and wp.is_cuda_available()):
+        pytest.skip("this machine has the device")
     monkeypatch.chdir(tmp_path)
     r = runner.invoke(app, ["sweep", *GRID, "--out", "s.h5", *args])
     one_line_error(r, message)
