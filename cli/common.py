@@ -16,6 +16,29 @@ class UserError(Exception):
     """Bad input from the user: printed as one line, exit code 2, no traceback."""
 
 
+def level_option():
+    """--level, shared by `hopper fit` and `hopper figures`."""
+    return typer.Option(0.90, "--level", min=0.5, max=0.999, help="Confidence level of the Gompertz intervals.")
+
+
+def leading_seeds_option():
+    """--leading-seeds, shared by `hopper fit` and `hopper figures`."""
+    return typer.Option(
+        False,
+        "--leading-seeds",
+        help="Analyse of each condition only its trials before the first hole in its sweep's seed sequence (k = 0 .. n-1): an unbiased subset of a campaign whose launch stopped before its slow trials ended (see `hopper info`).",
+    )
+
+
+def across_numerics_option():
+    """--across-numerics, shared by `hopper fit` and `hopper figures`."""
+    return typer.Option(
+        False,
+        "--across-numerics",
+        help="Analyse archives that differ only in their numerics (integrator, dt, solver) as one campaign, e.g. a g-sweep run with RK4 at large g and the implicit method at small g; each (w/d, g) must come from one method.",
+    )
+
+
 def fail(message: str, code: int = 2) -> "typer.Exit":
     """Print `error: message` on stderr and return an Exit to raise."""
     from rich.markup import escape

@@ -10,7 +10,15 @@ from typing import Optional
 
 import typer
 
-from hopper.cli.common import console, err_console, fail, warn_seed_holes
+from hopper.cli.common import (
+    across_numerics_option,
+    console,
+    err_console,
+    fail,
+    leading_seeds_option,
+    level_option,
+    warn_seed_holes,
+)
 
 FORMATS = ("png", "pdf", "svg")
 
@@ -24,17 +32,9 @@ def figures(
     paper: bool = typer.Option(False, "--paper", help="Overlay the numbers the paper quotes (cited reference data)."),
     particles: Optional[int] = typer.Option(None, "--particles", help="Draw only trials with this N0."),
     formats: str = typer.Option("png,pdf", "--formats", help="Comma-separated: png, pdf, svg."),
-    level: float = typer.Option(0.90, "--level", min=0.5, max=0.999, help="Confidence level of the Gompertz intervals."),
-    leading_seeds: bool = typer.Option(
-        False,
-        "--leading-seeds",
-        help="Analyse of each condition only its trials before the first hole in its sweep's seed sequence (k = 0 .. n-1): an unbiased subset of a campaign whose launch stopped before its slow trials ended (see `hopper info`).",
-    ),
-    across_numerics: bool = typer.Option(
-        False,
-        "--across-numerics",
-        help="Analyse archives that differ only in their numerics (integrator, dt, solver) as one campaign, e.g. a g-sweep run with RK4 at large g and the implicit method at small g; each (w/d, g) must come from one method.",
-    ),
+    level: float = level_option(),
+    leading_seeds: bool = leading_seeds_option(),
+    across_numerics: bool = across_numerics_option(),
 ) -> None:
     """Draw the paper's simulation figures 3a-b, 4a-b, 5a-b (per g), 6a-b, 7a-b and 9a of Tao, Wilson & Weeks (2021)."""
     from hopper.analysis.figures import configurations_figure, make_figures

@@ -17,7 +17,15 @@ from typing import TYPE_CHECKING
 
 import typer
 
-from hopper.cli.common import console, fail, print_table, warn_seed_holes
+from hopper.cli.common import (
+    across_numerics_option,
+    console,
+    fail,
+    leading_seeds_option,
+    level_option,
+    print_table,
+    warn_seed_holes,
+)
 
 if TYPE_CHECKING:
     from rich.table import Table
@@ -193,17 +201,9 @@ def fit(
     as_json: bool = typer.Option(False, "--json", help="Print the results as JSON on stdout instead of tables."),
     bootstrap: int = typer.Option(500, "--bootstrap", min=0, help="Bootstrap replicates for the KS p-value (0: skip)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the bootstrap."),
-    level: float = typer.Option(0.90, "--level", min=0.5, max=0.999, help="Confidence level of the Gompertz intervals."),
-    leading_seeds: bool = typer.Option(
-        False,
-        "--leading-seeds",
-        help="Analyse of each condition only its trials before the first hole in its sweep's seed sequence (k = 0 .. n-1): an unbiased subset of a campaign whose launch stopped before its slow trials ended (see `hopper info`).",
-    ),
-    across_numerics: bool = typer.Option(
-        False,
-        "--across-numerics",
-        help="Analyse archives that differ only in their numerics (integrator, dt, solver) as one campaign, e.g. a g-sweep run with RK4 at large g and the implicit method at small g; each (w/d, g) must come from one method.",
-    ),
+    level: float = level_option(),
+    leading_seeds: bool = leading_seeds_option(),
+    across_numerics: bool = across_numerics_option(),
     particles: Optional[int] = typer.Option(None, "--particles", help="Analyse only trials with this N0."),
     hazard: bool = typer.Option(False, "--hazard", help="Also print the hazard tables."),
     experiments: bool = typer.Option(False, "--experiments", help="Also print the experimental softness table."),
