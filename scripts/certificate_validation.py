@@ -122,14 +122,14 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     rows = _rows(args.archives)
     head = (
-        f"{'preset':10} {'solver':6} {'N':>4} {'w/d':>4} {'g':>5} {'trials':>6} {'clogged':>7} {'certified':>9} "
+        f"{'preset':10} {'solver':8} {'N':>4} {'w/d':>4} {'g':>5} {'trials':>6} {'clogged':>7} {'certified':>9} "
         f"{'mismatch':>8} {'missed':>6} {'saved/clog mean':>15} {'median':>7} {'of steps':>8}"
     )
     print(head)
     for r in rows:
         s = r["saved"]
         print(
-            f"{r['preset']:10} {r['solver']:6} {r['N']:>4} {r['w_over_d']:>4g} {r['g']:>5g} {r['trials']:>6} {r['clogged']:>7} "
+            f"{r['preset']:10} {r['solver']:8} {r['N']:>4} {r['w_over_d']:>4g} {r['g']:>5g} {r['trials']:>6} {r['clogged']:>7} "
             f"{r['certified']:>9} {r['mismatches']:>8} {r['missed']:>6} {s.mean() if len(s) else 0:>15.0f} "
             f"{np.median(s) if len(s) else 0:>7.0f} {s.sum() / max(r['steps'], 1):>8.1%}"
         )
